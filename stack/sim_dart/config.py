@@ -1,0 +1,201 @@
+"""Typed configuration of the simulator: one dataclass per component, a docstring per field."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from stack.sim_dart.exceptions import SimConfigError
+
+RGBA = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """DART's integration and the joint servos."""
+
+    time_step: float = 0.004
+    """Physics step [s]; 1-4 ms keeps the grasp stable."""
+    control_period: float = 0.02
+    """One control period [s]: ``SimDriver.step`` runs ``control_period / time_step`` physics steps."""
+    gravity: Vec3 = (0.0, 0.0, -9.81)
+    """Gravity in the world [m/s^2]."""
+    collision_detector: str = "ode"
+    """DART collision detector: ``ode`` (box-box, cylinders), ``bullet``, ``dart`` or ``fcl``."""
+    arm_gain: float = 12.0
+    """Servo gain Kp of the arm joints [1/s]: velocity command Kp (q* - q), capped by the URDF limits."""
+    finger_gain: float = 20.0
+    """Servo gain of the fingers [1/s]."""
+    finger_centring_gain: float = 40.0
+    """Gain [1/s] that keeps the two fingers symmetric, as the linkage of a one-motor gripper does."""
+    finger_friction: float = 1.2
+    """Friction coefficient of the finger pads and the palm."""
+    table_friction: float = 0.6
+    """Friction coefficient of the table and the floor."""
+    collide_bodies: tuple[str, ...] = ("link_5", "link_6", "gripper_base", "finger_left", "finger_right")
+    """Arm links that take part in contacts; the others pass through the scene, which saves time."""
+    scene_collide_bodies: tuple[str, ...] = ("table", "floor")
+    """Scene links that take part in contacts."""
+    frame_mass: float = 1e-3
+    """Mass given to the URDF's massless frames (flange, tcp, wrist_camera) [kg]."""
+
+    def __post_init__(self) -> None:
+        if not 1e-4 <= self.time_step <= 0.01:
+            raise SimConfigError(f"time_step must lie in [0.1, 10] ms, got {self.time_step} s")
+        if self.control_period < self.time_step:
+            raise SimConfigError(
+                f"control_period ({self.control_period} s) is shorter than time_step ({self.time_step} s)"
+            )
+        if self.arm_gain <= 0 or self.finger_gain <= 0 or self.finger_centring_gain < 0:
+            raise SimConfigError("servo gains must be positive [1/s]")
+
+    @property
+    def steps_per_control(self) -> int:
+        """Physics steps in one control period."""
+        return max(1, round(self.control_period / self.time_step))
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    """The target object and where it is placed."""
+
+    shape: str = "box"
+    """Shape name: ``box``, ``cylinder`` (upright) or ``sphere`` (see ``world.OBJECT_SHAPES``)."""
+    size: Vec3 = (0.04, 0.04, 0.04)
+    """Box: edge lengths (x, y, z); cylinder: (diameter, diameter, height); sphere: (diameter, ., .) [m]."""
+    mass: float = 0.1
+    """Mass [kg]."""
+    friction: float = 1.2
+    """Friction coefficient."""
+    color: RGBA = (0.85, 0.1, 0.1, 1.0)
+    """Colour (r, g, b, a) in [0, 1]."""
+    margin: float = 0.04
+    """Distance kept from the workspace box's sides when placing the object [m]."""
+    yaw_range: float = 0.0
+    """The object's yaw is drawn from [-yaw_range, yaw_range] [rad]; 0 keeps it square to the world."""
+
+    def __post_init__(self) -> None:
+        if min(self.size) <= 0 or self.mass <= 0:
+            raise SimConfigError(f"object size and mass must be positive, got {self.size}, {self.mass}")
+        if self.margin < 0 or self.yaw_range < 0:
+            raise SimConfigError("object margin and yaw_range must be >= 0")
+
+
+@dataclass(frozen=True)
+class SceneCameraConfig:
+    """The fixed camera that sees the whole workspace box and the gripper over it."""
+
+    width: int = 84
+    """Image width [px]."""
+    height: int = 84
+    """Image height [px]."""
+    eye: Vec3 = (1.1, 0.0, 1.8)
+    """Camera position in the world [m], above and opposite the arm."""
+    target: Vec3 = (0.49, 0.0, 0.13)
+    """Point the optical axis passes through [m]; centres the workspace box in the image."""
+    up: Vec3 = (0.0, 0.0, 1.0)
+    """World direction that points to the top of the image."""
+    fov_y: float = math.radians(30.0)
+    """Vertical field of view [rad]."""
+    near: float = 0.05
+    """Near clip [m]."""
+    far: float = 5.0
+    """Far clip [m]; depth of pixels that see nothing."""
+
+
+@dataclass(frozen=True)
+class WristCameraConfig:
+    """The camera on the wrist (URDF frame ``wrist_camera``), looking along the tool axis."""
+
+    width: int = 84
+    """Image width [px]."""
+    height: int = 84
+    """Image height [px]."""
+    fov_y: float = math.radians(70.0)
+    """Vertical field of view [rad]."""
+    near: float = 0.01
+    """Near clip [m]."""
+    far: float = 3.0
+    """Far clip [m]."""
+
+
+@dataclass(frozen=True)
+class LightConfig:
+    """A directional light plus ambient light (Lambert shading)."""
+
+    direction: Vec3 = (-0.3, 0.2, -1.0)
+    """Direction the light travels in the world (need not be unit)."""
+    intensity: float = 0.75
+    """Diffuse intensity."""
+    ambient: float = 0.35
+    """Ambient intensity."""
+
+
+@dataclass(frozen=True)
+class RendererConfig:
+    """The OpenGL renderer."""
+
+    backend: str | None = None
+    """``osmesa``, ``egl``, or None to choose from ``PYOPENGL_PLATFORM`` and what is installed."""
+    light: LightConfig = field(default_factory=LightConfig)
+    """Nominal lighting."""
+    background: RGBA = (0.55, 0.62, 0.70, 1.0)
+    """Colour of pixels that see nothing."""
+    segments: int = 24
+    """Facets around cylinders, cones, capsules and spheres."""
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Domain randomisation for sim-to-real; every part is off by default and drawn from the reset seed."""
+
+    light: bool = False
+    """Randomise the light direction and intensity."""
+    light_angle: float = math.radians(25.0)
+    """Largest tilt of the light direction from nominal [rad]."""
+    light_intensity: tuple[float, float] = (0.5, 1.0)
+    """Range of the diffuse intensity."""
+    colors: bool = False
+    """Randomise the object's and the table's colours."""
+    color_jitter: float = 0.15
+    """Largest change of each colour channel (object hue stays red-dominant)."""
+    camera: bool = False
+    """Jitter the scene camera's pose."""
+    camera_translation: float = 0.02
+    """Largest camera displacement per axis [m]."""
+    camera_rotation: float = math.radians(2.0)
+    """Largest camera rotation about a random axis [rad]."""
+    noise: bool = False
+    """Add Gaussian image noise."""
+    rgb_noise: float = 3.0
+    """Standard deviation of the RGB noise [intensity levels of 0-255]."""
+    depth_noise: float = 0.002
+    """Standard deviation of the depth noise [m]."""
+
+    @classmethod
+    def all_on(cls) -> RandomizationConfig:
+        """Every randomisation enabled with the default magnitudes."""
+        return cls(light=True, colors=True, camera=True, noise=True)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The whole simulator."""
+
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    """Integration and servos."""
+    object: ObjectConfig = field(default_factory=ObjectConfig)
+    """The target object."""
+    scene_camera: SceneCameraConfig = field(default_factory=SceneCameraConfig)
+    """The fixed camera."""
+    wrist_camera: WristCameraConfig = field(default_factory=WristCameraConfig)
+    """The camera on the wrist."""
+    renderer: RendererConfig = field(default_factory=RendererConfig)
+    """The renderer."""
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    """Domain randomisation (off by default)."""
+    home_tcp: Vec3 = (0.6, 0.0, 0.3)
+    """TCP position at reset [m], gripper pointing down; solved to joint positions once per world."""
+    home_positions: tuple[float, ...] | None = None
+    """Arm joint positions at reset [rad], shape (6,); None solves them from ``home_tcp``."""
