@@ -101,7 +101,9 @@ def test_every_urdf_loads_and_steps_without_warnings(path) -> None:
     assert "Warning" not in output and "Error" not in output, output
 
 
-def _pointing_down_ik(model: pin.Model, target: np.ndarray, rng: np.random.Generator, seeds: list) -> np.ndarray:
+def _pointing_down_ik(
+    model: pin.Model, target: np.ndarray, rng: np.random.Generator, seeds: list
+) -> np.ndarray:
     """Joint angles within the limits that put the TCP at ``target`` with the tool axis down, or raise."""
     data = model.createData()
     tcp = model.getFrameId("tcp")
@@ -137,18 +139,18 @@ def test_workspace_grid_reachable_pointing_down(model: pin.Model) -> None:
 
 def test_missing_urdf_names_the_file(tmp_path) -> None:
     missing = tmp_path / "nope.urdf"
-    with pytest.raises(RobotModelError, match="nope.urdf.*does not exist"):
+    with pytest.raises(RobotModelError, match=r"nope\.urdf.*does not exist"):
         read_urdf(missing)
 
 
 def test_malformed_urdf_names_the_file_and_problem(tmp_path) -> None:
     broken = tmp_path / "broken.urdf"
     broken.write_text("<robot name='x'><link name='a'></robot")
-    with pytest.raises(RobotModelError, match="broken.urdf.*not valid XML"):
+    with pytest.raises(RobotModelError, match=r"broken\.urdf.*not valid XML"):
         read_urdf(broken)
     not_robot = tmp_path / "other.urdf"
     not_robot.write_text("<sdf/>")
-    with pytest.raises(RobotModelError, match="other.urdf.*no <robot>"):
+    with pytest.raises(RobotModelError, match=r"other\.urdf.*no <robot>"):
         read_urdf(not_robot)
 
 

@@ -17,7 +17,7 @@ from stack.ik_qp.exceptions import (
 from stack.ik_qp.kinematics import Kinematics
 from stack.ik_qp.limits import JointLimits
 from stack.ik_qp.problem import IkProblem, build_ik, clip_step, pointing_error
-from stack.ik_qp.solve_ik import IkResult, IkSolver, IkStatus
+from stack.ik_qp.solve_ik import IkResult, IkSolver, IkStatus, Reach
 
 __all__ = [
     "BACKENDS",
@@ -35,6 +35,7 @@ __all__ = [
     "Kinematics",
     "KinematicsError",
     "QpBackend",
+    "Reach",
     "UnknownBackend",
     "build_ik",
     "clip_step",

@@ -12,10 +12,12 @@ import abc
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import daqp
 import numpy as np
 import osqp
+import qpsolvers
 import scipy.sparse as spa
 from numpy.typing import NDArray
 from scipy.linalg import lapack
@@ -47,10 +49,67 @@ class QpBackend(abc.ABC):
         """Solve ``problem``; may raise, the caller turns errors into a zero-motion result."""
 
 
+FREE_STEP_SLACK = 1e-10
+"""How far the unconstrained step may leave the box and still count as inside [rad]; OSQP's
+polish finds no active set for such a bound (its multiplier is zero to rounding)."""
+
+
+class _PersistentOsqp:
+    """One OSQP problem kept for the whole run; each step replaces ``P``'s values, ``q``, ``l``, ``u``."""
+
+    def __init__(self, problem: IkProblem, tolerance: float, polishing: bool) -> None:
+        n = problem.gradient.shape[0]
+        # Upper triangle in CSC order (column by column), every entry kept even when zero.
+        cols, rows = np.tril_indices(n)
+        self.rows, self.cols = rows, cols
+        hessian = spa.csc_matrix((problem.hessian[rows, cols], (rows, cols)), shape=(n, n))
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            P=hessian,
+            q=problem.gradient,
+            A=spa.identity(n, format="csc"),
+            l=problem.lower,
+            u=problem.upper,
+            eps_abs=tolerance,
+            eps_rel=tolerance,
+            polishing=polishing,
+            polish_refine_iter=5,
+            max_iter=20000,
+            warm_starting=True,
+            verbose=False,
+        )
+        # osqp.OSQP.update/solve spend ~17 us per step on Python bookkeeping (a derivative cache,
+        # a namespace copy of the info); the compiled solver object they wrap does the same work.
+        compiled = getattr(self.solver, "_solver", None)
+        needed = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
+        self.compiled = compiled if all(hasattr(compiled, name) for name in needed) else None
+        self.fresh = True
+
+    def solve(self, problem: IkProblem) -> tuple[NDArray[np.float64], int, str]:
+        """Solve ``problem``: (x, OSQP status value, status text)."""
+        if not self.fresh:
+            px = problem.hessian[self.rows, self.cols]
+            if self.compiled is not None:
+                self.compiled.update_data_vec(q=problem.gradient, l=problem.lower, u=problem.upper)
+                self.compiled.update_data_mat(P_x=px, P_i=None, A_x=None, A_i=None)
+            else:
+                self.solver.update(Px=px, q=problem.gradient, l=problem.lower, u=problem.upper)
+        self.fresh = False
+        if self.compiled is not None:
+            self.compiled.solve()
+            info = self.compiled.info
+            return np.array(self.compiled.solution.x), int(info.status_val), str(info.status)
+        result = self.solver.solve(raise_error=False)
+        return np.array(result.x), int(result.info.status_val), str(result.info.status)
+
+
 class OsqpBackend(QpBackend):
     """Persistent OSQP problems: set up on the first call, then only ``Px``, ``q``, ``l``, ``u`` change.
 
-    Tight tolerances with polishing, since OSQP's default (1e-3) lets joints leave their limits.
+    Tight tolerances with polishing, since OSQP's default (1e-3) lets joints leave their limits;
+    1e-9 costs no more time than 1e-7 here (the first termination check already passes) and
+    brings unconstrained steps, which polishing does not touch, to the exact step within 1e-8 rad.
+
     OSQP 1.1's C code prints "Polishing not needed" to stdout on every polished solve that has no
     active bound, whatever ``verbose`` says; so there are two problems, one that polishes and
     one that does not. A Cholesky solve of the unconstrained step picks one: when that step fits
@@ -59,59 +118,31 @@ class OsqpBackend(QpBackend):
 
     name = "osqp"
 
-    def __init__(self, tolerance: float = 1e-7) -> None:
+    def __init__(self, tolerance: float = 1e-9) -> None:
         self._tolerance = tolerance
-        self._polished: osqp.OSQP | None = None
-        self._plain: osqp.OSQP | None = None
-        self._rows: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
-        self._cols: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._polished: _PersistentOsqp | None = None
+        self._plain: _PersistentOsqp | None = None
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
 
-    def _setup(self, problem: IkProblem, polishing: bool) -> osqp.OSQP:
-        n = problem.gradient.shape[0]
-        # Upper triangle in CSC order (column by column), every entry kept even when zero.
-        cols, rows = np.tril_indices(n)
-        self._rows, self._cols = rows, cols
-        hessian = spa.csc_matrix((problem.hessian[rows, cols], (rows, cols)), shape=(n, n))
-        solver = osqp.OSQP()
-        solver.setup(
-            P=hessian,
-            q=problem.gradient,
-            A=spa.identity(n, format="csc"),
-            l=problem.lower,
-            u=problem.upper,
-            eps_abs=self._tolerance,
-            eps_rel=self._tolerance,
-            polishing=polishing,
-            polish_refine_iter=5,
-            max_iter=20000,
-            warm_starting=True,
-            verbose=False,
-        )
-        return solver
-
-    def _solver_for(self, problem: IkProblem) -> osqp.OSQP:
+    def _problem_for(self, problem: IkProblem) -> _PersistentOsqp:
         _, free_step, info = lapack.dposv(problem.hessian, -problem.gradient)
-        inside = info == 0 and bool(np.all(free_step >= problem.lower) and np.all(free_step <= problem.upper))
+        slack = FREE_STEP_SLACK
+        inside = (
+            info == 0
+            and bool(np.all(free_step >= problem.lower - slack))
+            and bool(np.all(free_step <= problem.upper + slack))
+        )
         if inside:
             if self._plain is None:
-                self._plain = self._setup(problem, polishing=False)
-                return self._plain
-            solver = self._plain
-        else:
-            if self._polished is None:
-                self._polished = self._setup(problem, polishing=True)
-                return self._polished
-            solver = self._polished
-        solver.update(
-            Px=problem.hessian[self._rows, self._cols], q=problem.gradient, l=problem.lower, u=problem.upper
-        )
-        return solver
+                self._plain = _PersistentOsqp(problem, self._tolerance, polishing=False)
+            return self._plain
+        if self._polished is None:
+            self._polished = _PersistentOsqp(problem, self._tolerance, polishing=True)
+        return self._polished
 
     def solve(self, problem: IkProblem) -> BackendSolution:
-        result = self._solver_for(problem).solve(raise_error=False)
-        converged = result.info.status_val == self._solved
-        return BackendSolution(dq=np.array(result.x), converged=converged, message=f"osqp: {result.info.status}")
+        x, status, text = self._problem_for(problem).solve(problem)
+        return BackendSolution(dq=x, converged=status == self._solved, message=f"osqp: {text}")
 
 
 class DaqpBackend(QpBackend):
@@ -119,7 +150,7 @@ class DaqpBackend(QpBackend):
 
     name = "daqp"
 
-    _MESSAGES = {
+    _MESSAGES: ClassVar[dict[int, str]] = {
         1: "optimal",
         2: "soft optimal",
         -1: "infeasible",
@@ -138,7 +169,9 @@ class DaqpBackend(QpBackend):
         if self._rows.shape[1] != n:
             self._rows = np.zeros((0, n))
         # More bounds than rows of A: DAQP reads them as simple bounds on x.
-        x, _, exitflag, _ = daqp.solve(problem.hessian, problem.gradient, self._rows, problem.upper, problem.lower)
+        x, _, exitflag, _ = daqp.solve(
+            problem.hessian, problem.gradient, self._rows, problem.upper, problem.lower
+        )
         message = self._MESSAGES.get(int(exitflag), f"exit flag {exitflag}")
         return BackendSolution(dq=np.array(x), converged=exitflag > 0, message=f"daqp: {message}")
 
@@ -146,32 +179,26 @@ class DaqpBackend(QpBackend):
 class QpsolversBackend(QpBackend):
     """Any solver through ``qpsolvers.solve_problem`` (a fresh problem per call)."""
 
-    def __init__(self, solver: str, **settings: float) -> None:
-        import qpsolvers
-
+    def __init__(self, solver: str, **settings: Any) -> None:
         if solver not in qpsolvers.available_solvers:
             raise BackendUnavailable(
                 f"qpsolvers has no solver {solver!r} installed (it has {qpsolvers.available_solvers}); "
                 f"install it with `pip install qpsolvers[{solver}]`"
             )
-        self._qpsolvers = qpsolvers
         self.name = f"qpsolvers-{solver}"
         self._solver = solver
-        self._settings = settings
+        self._settings: dict[str, Any] = settings
 
     def solve(self, problem: IkProblem) -> BackendSolution:
         with warnings.catch_warnings():
             # qpsolvers warns on an inexact finish; the status carries it instead.
             warnings.simplefilter("ignore")
-            solution = self._qpsolvers.solve_problem(problem.to_qpsolvers(), solver=self._solver, **self._settings)
+            solution = qpsolvers.solve_problem(problem.to_qpsolvers(), solver=self._solver, **self._settings)
         dq = None if solution.x is None else np.array(solution.x, dtype=float)
         found = bool(solution.found)
-        return BackendSolution(dq=dq, converged=found, message=f"{self.name}: {'found' if found else 'not found'}")
-
-
-def _proxqp(config: IkConfig) -> QpBackend:
-    # ProxQP has no polishing: a KKT residual r moves dq by up to r / damping, so scale it down.
-    return QpsolversBackend("proxqp", eps_abs=config.tolerance * config.damping, eps_rel=0.0)
+        return BackendSolution(
+            dq=dq, converged=found, message=f"{self.name}: {'found' if found else 'not found'}"
+        )
 
 
 BackendFactory = Callable[[IkConfig], QpBackend]
@@ -180,11 +207,12 @@ BackendFactory = Callable[[IkConfig], QpBackend]
 BACKENDS: dict[str, BackendFactory] = {
     "osqp": lambda config: OsqpBackend(config.tolerance),
     "daqp": lambda config: DaqpBackend(),
-    "proxqp": _proxqp,
+    "proxqp": lambda config: QpsolversBackend("proxqp", eps_abs=config.tolerance, eps_rel=0.0),
     "quadprog": lambda config: QpsolversBackend("quadprog"),
     "qpsolvers-daqp": lambda config: QpsolversBackend("daqp"),
+    # No polishing here: OSQP would print its polish notice on every step with no active bound.
     "qpsolvers-osqp": lambda config: QpsolversBackend(
-        "osqp", eps_abs=config.tolerance, eps_rel=config.tolerance, polishing=True
+        "osqp", eps_abs=config.tolerance, eps_rel=config.tolerance
     ),
     "qpsolvers-osqp-default": lambda config: QpsolversBackend("osqp"),
 }
@@ -197,6 +225,7 @@ def make_backend(name: str, config: IkConfig) -> QpBackend:
     Raises:
         UnknownBackend: ``name`` is not in :data:`BACKENDS`.
         BackendUnavailable: its solver is not installed.
+
     """
     try:
         factory = BACKENDS[name]
@@ -204,7 +233,7 @@ def make_backend(name: str, config: IkConfig) -> QpBackend:
         raise UnknownBackend(f"unknown IK backend {name!r}; choose one of {sorted(BACKENDS)}") from None
     try:
         backend = factory(config)
-    except ImportError as error:  # a qpsolvers solver module that fails to load
+    except ImportError as error:  # a solver module that fails to load
         raise BackendUnavailable(
             f"IK backend {name!r} needs {error.name}; install it with `pip install {error.name}`"
         ) from error

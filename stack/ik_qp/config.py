@@ -33,9 +33,8 @@ class IkConfig:
     """Box the TCP target is kept in, world frame [m]; ``None`` lets targets go anywhere."""
     backend: str = "osqp"
     """QP backend by registry name (see ``stack.ik_qp.backends.BACKENDS``): osqp, daqp, proxqp, ..."""
-    tolerance: float = 1e-7
-    """Tolerance of iterative backends: OSQP's eps_abs and eps_rel (then polished); ProxQP's eps_abs
-    is ``tolerance * damping`` so that its joint step is within about ``tolerance`` [rad]."""
+    tolerance: float = 1e-9
+    """Tolerance of the iterative backends: OSQP's eps_abs and eps_rel (then polished), ProxQP's eps_abs."""
     urdf: Path = ARM_URDF
     """URDF of the arm; its root link is the world frame."""
     frame: str = "tcp"

@@ -15,10 +15,13 @@ from stack.robot.dh import JOINT_NAMES
 from stack.robot.urdf import ARM_URDF, read_urdf
 
 
-def as_finite_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
-    """``value`` as a float vector of shape (size,), or :class:`InvalidInput` naming what is wrong."""
+def as_finite_vector(value: ArrayLike, size: int, name: str, copy: bool = False) -> NDArray[np.float64]:
+    """``value`` as a float vector of shape (size,), or :class:`InvalidInput` naming what is wrong.
+
+    With ``copy`` the result never shares memory with ``value``.
+    """
     try:
-        vector = np.asarray(value, dtype=np.float64)
+        vector = np.array(value, dtype=np.float64) if copy else np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as error:
         raise InvalidInput(f"{name} must be {size} numbers, got {value!r} ({error})") from error
     if vector.shape != (size,):
@@ -38,7 +41,8 @@ class Kinematics:
 
     The URDF's root link ``world`` is the workspace frame. Joints other than ``arm_joints`` (the
     fingers) are locked at zero, so the model has exactly ``len(arm_joints)`` degrees of freedom.
-    Call :meth:`update` once per control step; the properties read what it computed.
+    Call :meth:`update` once per control step; the properties read what it computed, as
+    read-only arrays that the next :meth:`update` replaces (it does not overwrite them).
     """
 
     def __init__(
@@ -50,7 +54,9 @@ class Kinematics:
         full = pin.buildModelFromXML(read_urdf(urdf))
         missing = [name for name in arm_joints if not full.existJointName(name)]
         if missing:
-            raise KinematicsError(f"{urdf} has no joints {missing}; regenerate it with `python -m stack.robot.urdf`")
+            raise KinematicsError(
+                f"{urdf} has no joints {missing}; regenerate it with `python -m stack.robot.urdf`"
+            )
         locked = [full.getJointId(name) for name in full.names[1:] if name not in arm_joints]
         self.model = pin.buildReducedModel(full, locked, pin.neutral(full)) if locked else full
         if list(self.model.names[1:]) != list(arm_joints) or self.model.nq != len(arm_joints):
@@ -59,7 +65,9 @@ class Kinematics:
                 f"of freedom; the reduced model has {list(self.model.names[1:])}"
             )
         if not self.model.existFrame(frame):
-            raise KinematicsError(f"{urdf} has no frame {frame!r}; pick one of {[f.name for f in self.model.frames]}")
+            raise KinematicsError(
+                f"{urdf} has no frame {frame!r}; pick one of {[f.name for f in self.model.frames]}"
+            )
         self.data = self.model.createData()
         self.frame = frame
         self.frame_id = self.model.getFrameId(frame)
@@ -85,16 +93,22 @@ class Kinematics:
 
         Raises:
             InvalidInput: ``q`` has the wrong shape or holds NaN or infinity.
+
         """
-        q_array = as_finite_vector(q, self.model.nq, "q")
+        q_array = as_finite_vector(q, self.model.nq, "q", copy=True)
         q_array.setflags(write=False)
         # computeFrameJacobian runs the joint forward kinematics; the frame placement reuses it.
-        jacobian = pin.computeFrameJacobian(self.model, self.data, q_array, self.frame_id, pin.LOCAL_WORLD_ALIGNED)
+        jacobian = pin.computeFrameJacobian(
+            self.model, self.data, q_array, self.frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
         placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
+        position, rotation = placement.translation, placement.rotation
+        for array in (jacobian, position, rotation):
+            array.setflags(write=False)
         self._q = q_array
         self._jacobian = jacobian
-        self._position = placement.translation
-        self._rotation = placement.rotation
+        self._position = position
+        self._rotation = rotation
 
     def _checked(self) -> None:
         if self._q is None:

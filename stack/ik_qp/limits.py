@@ -30,12 +30,14 @@ class JointLimits:
         if np.any(lower > upper):
             narrowest = float(np.min(kinematics.upper - kinematics.lower)) / 2.0
             raise InvalidConfig(
-                f"limit margin {margin} rad is wider than half the narrowest joint range ({narrowest:.3f} rad); "
-                "use a smaller IkConfig.limit_margin"
+                f"limit margin {margin} rad is wider than half the narrowest joint range "
+                f"({narrowest:.3f} rad); use a smaller IkConfig.limit_margin"
             )
         velocity = np.array(kinematics.velocity, dtype=float)
         if np.any(velocity <= 0) or not np.isfinite(velocity).all():
-            raise InvalidConfig(f"joint velocity limits must be finite and > 0, the URDF gives {velocity.tolist()}")
+            raise InvalidConfig(
+                f"joint velocity limits must be finite and > 0, the URDF gives {velocity.tolist()}"
+            )
         return cls(lower=lower, upper=upper, velocity=velocity)
 
     def box(self, q: NDArray[np.float64], dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

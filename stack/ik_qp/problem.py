@@ -42,6 +42,8 @@ class IkProblem:
     """Cartesian step the position task asks for, after clipping [m], shape (3,)."""
     orientation_error: NDArray[np.float64]
     """Rotation that the orientation task asks for (clipped), world frame [rad], shape (3,)."""
+    tilt: float
+    """Angle between the tool axis and the wanted direction at the current q [rad]."""
     position_jacobian: NDArray[np.float64]
     """J_p, shape (3, n) [m/rad]."""
 
@@ -67,8 +69,12 @@ def clip_step(
     step = _shorten(dx.tolist(), max_step)
     if workspace is not None:
         here = position.tolist()
-        target = [min(max(p + d, lo), hi) for p, d, lo, hi in zip(here, step, workspace.low, workspace.high)]
-        step = _shorten([t - p for t, p in zip(target, here)], max_step)
+        wanted = [p + d for p, d in zip(here, step, strict=True)]
+        target = [
+            min(max(w, lo), hi) for w, lo, hi in zip(wanted, workspace.low, workspace.high, strict=True)
+        ]
+        if target != wanted:
+            step = _shorten([t - p for t, p in zip(target, here, strict=True)], max_step)
     return np.array(step)
 
 
@@ -104,12 +110,16 @@ def unit_axis(config: IkConfig) -> tuple[float, float, float]:
     return (x / norm, y / norm, z / norm)
 
 
-def build_ik(kinematics: Kinematics, dx: NDArray[np.float64], config: IkConfig, limits: JointLimits) -> IkProblem:
+def build_ik(
+    kinematics: Kinematics, dx: NDArray[np.float64], config: IkConfig, limits: JointLimits
+) -> IkProblem:
     """The QP of one step from the already updated ``kinematics`` and a finite request ``dx`` (3,) [m]."""
     step = clip_step(kinematics.position, dx, config.max_step, config.workspace)
     jacobian = kinematics.jacobian
     rotation = kinematics.rotation
-    error = _shorten(pointing_error(rotation, unit_axis(config)), config.max_rotation_step)
+    pointing = pointing_error(rotation, unit_axis(config))
+    tilt = math.hypot(*pointing)
+    error = _shorten(pointing, config.max_rotation_step)
     weight = math.sqrt(config.orientation_weight)
     # Rows: J_p, then sqrt(w) P_perp J_w with P_perp J_w = J_w - z (z' J_w).
     z = rotation[:, 2]
@@ -128,5 +138,6 @@ def build_ik(kinematics: Kinematics, dx: NDArray[np.float64], config: IkConfig, 
         upper=upper,
         dx=step,
         orientation_error=np.array(error),
+        tilt=tilt,
         position_jacobian=stacked[:3],
     )

@@ -1,5 +1,6 @@
-"""The task's reward modes, chosen by name: the paper's tiers, their once-per-episode reading,
-the sparse baseline and a dense reference.
+"""The task's reward modes, chosen by name.
+
+The paper's tiers, their once-per-episode reading, the sparse baseline and a dense reference.
 
 Every mode sees the same thing each step: the TCP-to-target distance ``dis`` [m] and how the step
 ended. The paper's penalties (-0.5 for leaving the workspace box or running out of steps) are
@@ -44,7 +45,7 @@ def tier_of(dis: float) -> int | None:
 class Reward(abc.ABC):
     """A reward mode; ``reset`` is called at the start of each episode."""
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - most modes keep no state
         """Forget what was paid in the last episode."""
 
     def __call__(self, dis: float, outcome: StepOutcome) -> float:

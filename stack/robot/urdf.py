@@ -220,7 +220,7 @@ def _joint(
     if axis is not None:
         ET.SubElement(joint, "axis", xyz=_fmt(axis))
     if limit is not None:
-        ET.SubElement(joint, "limit", **{k: f"{v:.12g}" for k, v in limit.items()})
+        ET.SubElement(joint, "limit", attrib={k: f"{v:.12g}" for k, v in limit.items()})
 
 
 def _to_text(root: ET.Element, comment: str) -> str:
