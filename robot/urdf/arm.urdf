@@ -25,7 +25,7 @@
     </collision>
   </link>
   <joint name="mount" type="fixed">
-    <origin xyz="-0.35 0 0.75" rpy="0 0 0" />
+    <origin xyz="-0.25 0 0.75" rpy="0 0 0" />
     <parent link="world" />
     <child link="base_link" />
   </joint>

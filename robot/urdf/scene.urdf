@@ -118,12 +118,12 @@
   </joint>
   <link name="pedestal">
     <inertial>
-      <origin xyz="-0.35 0 -0.15" rpy="0 0 0" />
+      <origin xyz="-0.25 0 -0.15" rpy="0 0 0" />
       <mass value="200" />
       <inertia ixx="25.62" ixy="0" ixz="0" iyy="25.62" iyz="0" izz="3.24" />
     </inertial>
     <visual name="pedestal_visual_0">
-      <origin xyz="-0.35 0 -0.15" rpy="0 0 0" />
+      <origin xyz="-0.25 0 -0.15" rpy="0 0 0" />
       <geometry>
         <cylinder radius="0.18" length="1.2" />
       </geometry>
@@ -132,7 +132,7 @@
       </material>
     </visual>
     <collision name="pedestal_collision_0">
-      <origin xyz="-0.35 0 -0.15" rpy="0 0 0" />
+      <origin xyz="-0.25 0 -0.15" rpy="0 0 0" />
       <geometry>
         <cylinder radius="0.18" length="1.2" />
       </geometry>

@@ -153,7 +153,7 @@ class CameraModel:
         if np.linalg.norm(forward) < 1e-9:
             raise PerceptionError("look_at needs eye and target apart")
         z = forward / np.linalg.norm(forward)
-        x = np.cross(z, -_as_points(up, "up")[0])
+        x = np.cross(z, _as_points(up, "up")[0])
         if np.linalg.norm(x) < 1e-9:
             raise PerceptionError("look_at: the viewing direction is parallel to up; pass another up vector")
         x /= np.linalg.norm(x)

@@ -77,7 +77,7 @@ class TargetConfig:
     """Fewest pixels of the largest target-coloured region for a detection."""
     min_top_face_px: int = 3
     """Fewest top-face pixels for the top-face estimate; below it the surface estimate is used."""
-    top_face_tolerance: float = 0.003
+    top_face_tolerance: float = 0.001
     """Height band [m] below the highest target point that counts as the top face; raise it to the
     depth noise of a real sensor (a few mm at 1 m)."""
     color_order: ColorOrder = "rgb"

@@ -174,9 +174,8 @@ class TargetLocalizer:
         heights = points[:, 2]
         top_height = float(np.quantile(heights, 0.95))
         top = heights >= top_height - c.top_face_tolerance
-        if (
-            camera.position[2] > top_height + c.top_face_tolerance
-            and np.count_nonzero(top) >= c.min_top_face_px
+        if np.count_nonzero(top) >= c.min_top_face_px and self._top_face_visible(
+            camera, points[top], top_height
         ):
             centre = points[top].mean(axis=0)
             centre[2] -= half
@@ -197,3 +196,18 @@ class TargetLocalizer:
             method=method,
         )
         return Detection(estimate, "", mask)
+
+    def _top_face_visible(
+        self, camera: CameraModel, top_points: NDArray[np.float64], top_height: float
+    ) -> bool:
+        """Whether the top face spans at least a pixel across in the image.
+
+        Seen edge-on (camera near the top face's height) the highest points are the upper rims of
+        the side faces, not a top face; the face's height in the image,
+        ``size * sin(elevation) * f / distance`` [px], tells the two apart.
+        """
+        offset = top_points.mean(axis=0) - camera.position
+        distance_sq = float(offset @ offset)
+        rise = float(camera.position[2]) - top_height
+        rows = self.config.object_size * rise * math.sqrt(camera.fx * camera.fy) / distance_sq
+        return rows >= 1.0

@@ -90,16 +90,16 @@ def depth_to_uint8(
     """Depth (H, W) [m] mapped linearly from ``depth_range`` (near, far) onto 0..255, shape (size, size).
 
     Values beyond the range clip to 0 or 255; pixels without a reading (0, negative, inf, NaN) get
-    ``missing`` before resizing, so they never blend into a made-up depth.
+    ``missing`` before resizing, so no reading is ever averaged into a made-up depth.
     """
     near, far = depth_range
     scale = 255.0 / (far - near)
     scaled = np.subtract(depth, near, dtype=np.float32)
     scaled *= scale
     np.clip(scaled, 0.0, 255.0, out=scaled)
-    # NaN compares false, so one test catches NaN, 0 and negative readings; +inf already clipped to 255.
+    # NaN compares false, so this one test catches NaN, inf, 0 and negative readings.
     with np.errstate(invalid="ignore"):
-        scaled[~(depth > 0.0)] = missing
+        scaled[~((depth > 0.0) & (depth < np.inf))] = missing
     scaled = resize(scaled, size)
     scaled += 0.5
     return scaled.astype(np.uint8)

@@ -36,7 +36,7 @@ class Workspace:
 WORKSPACE = Workspace(low=(0.3, -0.3, 0.0), high=(0.9, 0.3, 0.6))
 """The paper's workspace box, world frame [m]."""
 
-BASE_POSITION: tuple[float, float, float] = (-0.35, 0.0, 0.75)
+BASE_POSITION: tuple[float, float, float] = (-0.25, 0.0, 0.75)
 """World position of D-H frame 0 (the shoulder height, on top of the pedestal) [m]."""
 
 PEDESTAL_RADIUS = 0.18

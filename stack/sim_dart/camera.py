@@ -95,7 +95,9 @@ class CameraModel:
             or not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6)
             or np.linalg.det(rotation) < 0
         ):
-            raise SimConfigError("world_from_camera must be a finite 4x4 rigid transform (rotation + translation)")
+            raise SimConfigError(
+                "world_from_camera must be a finite 4x4 rigid transform (rotation + translation)"
+            )
         pose.setflags(write=False)
         object.__setattr__(self, "world_from_camera", pose)
 
@@ -111,7 +113,9 @@ class CameraModel:
     ) -> CameraModel:
         """A centred camera with square pixels and vertical field of view ``fov_y`` [rad]."""
         if not 0.0 < fov_y < math.pi:
-            raise SimConfigError(f"fov_y must lie in (0, pi) [rad], got {fov_y}; convert degrees with radians()")
+            raise SimConfigError(
+                f"fov_y must lie in (0, pi) [rad], got {fov_y}; convert degrees with radians()"
+            )
         f = 0.5 * height / math.tan(0.5 * fov_y)
         pose = np.asarray(world_from_camera, dtype=float)
         return cls(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0, near, far, pose)

@@ -10,6 +10,9 @@ from stack.sim_dart.exceptions import SimConfigError
 RGBA = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 
+MAX_GRASP_WIDTH = 0.08
+"""Widest object the gripper takes [m]: the fingers open to 9 cm, with 1 cm to spare."""
+
 
 @dataclass(frozen=True)
 class PhysicsConfig:
@@ -27,7 +30,7 @@ class PhysicsConfig:
     """Servo gain Kp of the arm joints [1/s]: velocity command Kp (q* - q), capped by the URDF limits."""
     finger_gain: float = 20.0
     """Servo gain of the fingers [1/s]."""
-    finger_centring_gain: float = 40.0
+    finger_centring_gain: float = 150.0
     """Gain [1/s] that keeps the two fingers symmetric, as the linkage of a one-motor gripper does."""
     finger_friction: float = 1.2
     """Friction coefficient of the finger pads and the palm."""
@@ -74,12 +77,32 @@ class ObjectConfig:
     """Distance kept from the workspace box's sides when placing the object [m]."""
     yaw_range: float = 0.0
     """The object's yaw is drawn from [-yaw_range, yaw_range] [rad]; 0 keeps it square to the world."""
+    reachable_only: bool = True
+    """Redraw placements where the TCP cannot reach the object's centre with the gripper pointing down
+    (the arm's reach is marginal at the box's far corners)."""
 
     def __post_init__(self) -> None:
-        if min(self.size) <= 0 or self.mass <= 0:
-            raise SimConfigError(f"object size and mass must be positive, got {self.size}, {self.mass}")
+        if len(self.size) != 3 or min(self.size) <= 0 or self.mass <= 0:
+            raise SimConfigError(
+                f"object size (3 values) and mass must be positive, got {self.size}, {self.mass}"
+            )
+        if max(self.size[:2]) >= MAX_GRASP_WIDTH:
+            raise SimConfigError(
+                f"object width {max(self.size[:2])} m does not fit between the open fingers "
+                f"(at most {MAX_GRASP_WIDTH} m)"
+            )
         if self.margin < 0 or self.yaw_range < 0:
             raise SimConfigError("object margin and yaw_range must be >= 0")
+
+
+OBJECT_PRESETS: dict[str, ObjectConfig] = {
+    "cube": ObjectConfig(),
+    "small_cube": ObjectConfig(size=(0.03, 0.03, 0.03), mass=0.05),
+    "large_cube": ObjectConfig(size=(0.05, 0.05, 0.05), mass=0.2),
+    "cylinder": ObjectConfig(shape="cylinder", size=(0.04, 0.04, 0.06), mass=0.1),
+    "sphere": ObjectConfig(shape="sphere", size=(0.045, 0.045, 0.045), mass=0.08),
+}
+"""Named target objects; ``cube`` (4 cm) is the default."""
 
 
 @dataclass(frozen=True)
@@ -90,14 +113,14 @@ class SceneCameraConfig:
     """Image width [px]."""
     height: int = 84
     """Image height [px]."""
-    eye: Vec3 = (1.1, 0.0, 1.8)
-    """Camera position in the world [m], above and opposite the arm."""
-    target: Vec3 = (0.49, 0.0, 0.13)
+    eye: Vec3 = (0.6, -1.2, 1.2)
+    """Camera position in the world [m]: beside the table and above it, so the forearm hides no gripper."""
+    target: Vec3 = (0.6, 0.1, 0.2)
     """Point the optical axis passes through [m]; centres the workspace box in the image."""
     up: Vec3 = (0.0, 0.0, 1.0)
     """World direction that points to the top of the image."""
-    fov_y: float = math.radians(30.0)
-    """Vertical field of view [rad]."""
+    fov_y: float = math.radians(33.0)
+    """Vertical field of view [rad]; the whole workspace box fits, a 4 cm cube spans 3-4 px at 84 px."""
     near: float = 0.05
     """Near clip [m]."""
     far: float = 5.0
@@ -159,7 +182,7 @@ class RandomizationConfig:
     colors: bool = False
     """Randomise the object's and the table's colours."""
     color_jitter: float = 0.15
-    """Largest change of each colour channel (object hue stays red-dominant)."""
+    """Largest change of each colour channel (the default red object stays red-dominant)."""
     camera: bool = False
     """Jitter the scene camera's pose."""
     camera_translation: float = 0.02
@@ -197,5 +220,8 @@ class SimConfig:
     """Domain randomisation (off by default)."""
     home_tcp: Vec3 = (0.6, 0.0, 0.3)
     """TCP position at reset [m], gripper pointing down; solved to joint positions once per world."""
+    home_yaw: float = math.pi / 2
+    """Gripper yaw at reset [rad] (flange x from world x): the fingers close along world x, so the
+    scene camera, beside the table, looks into the gap between them."""
     home_positions: tuple[float, ...] | None = None
     """Arm joint positions at reset [rad], shape (6,); None solves them from ``home_tcp``."""

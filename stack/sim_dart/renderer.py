@@ -1,0 +1,356 @@
+"""An OpenGL renderer of a DART scene: RGB (uint8) and metric z-depth (float32) from a pinhole camera.
+
+Speed comes from doing the scene walk once. Every visual shape is tessellated in its body's frame
+and uploaded into one vertex buffer, grouped by body. A frame then costs one ``getWorldTransform``
+per moving body, one batched matrix product on the CPU, one uniform and one draw call per body,
+and two ``glReadPixels``. (A single draw indexing an array of body matrices per vertex is twice as
+slow on llvmpipe, which gathers such indexed uniforms vertex by vertex.) The fragment shader
+writes the eye-space z-depth into a float colour attachment, so depth is metric without
+inverting the z-buffer.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import dartpy as dart
+import numpy as np
+from numpy.typing import NDArray
+
+from stack.sim_dart import meshes
+from stack.sim_dart.camera import CameraModel
+from stack.sim_dart.config import LightConfig, RendererConfig
+from stack.sim_dart.exceptions import RendererError
+from stack.sim_dart.gl_context import GLContext, create_context
+
+ShapeMesher = Callable[[Any, int], meshes.Mesh]
+
+SHAPE_MESHERS: dict[str, ShapeMesher] = {
+    "BoxShape": lambda shape, _: meshes.box(shape.getSize()),
+    "CylinderShape": lambda shape, n: meshes.cylinder(shape.getRadius(), shape.getHeight(), n),
+    "SphereShape": lambda shape, n: meshes.sphere(shape.getRadius(), n),
+    "EllipsoidShape": lambda shape, n: meshes.ellipsoid(shape.getDiameters(), n),
+    "CapsuleShape": lambda shape, n: meshes.capsule(shape.getRadius(), shape.getHeight(), n),
+    "ConeShape": lambda shape, n: meshes.cone(shape.getRadius(), shape.getHeight(), n),
+    "MeshShape": lambda shape, _: meshes.mesh_file(shape.getMeshPath(), shape.getScale()),
+}
+"""DART shape type name -> tessellation in the shape's frame."""
+
+_VERTEX_SHADER = """
+#version 330 core
+layout(location = 0) in vec3 a_position;
+layout(location = 1) in vec3 a_normal;
+layout(location = 2) in vec4 a_color;
+uniform mat4 u_eye_from_body;
+uniform mat4 u_projection;
+out vec3 v_normal;
+out vec3 v_eye;
+out vec4 v_color;
+void main() {
+    vec4 eye = u_eye_from_body * vec4(a_position, 1.0);
+    v_normal = mat3(u_eye_from_body) * a_normal;
+    v_eye = eye.xyz;
+    v_color = a_color;
+    gl_Position = u_projection * eye;
+}
+"""
+
+_FRAGMENT_SHADER = """
+#version 330 core
+in vec3 v_normal;
+in vec3 v_eye;
+in vec4 v_color;
+uniform vec3 u_to_light;
+uniform float u_intensity;
+uniform float u_ambient;
+layout(location = 0) out vec4 o_color;
+layout(location = 1) out float o_depth;
+void main() {
+    vec3 n = normalize(v_normal);
+    // Light the side that faces the camera, whatever the mesh's winding.
+    if (dot(n, v_eye) > 0.0) n = -n;
+    float diffuse = max(dot(n, u_to_light), 0.0);
+    o_color = vec4(min(v_color.rgb * (u_ambient + u_intensity * diffuse), 1.0), 1.0);
+    o_depth = -v_eye.z;
+}
+"""
+
+_FLOATS_PER_VERTEX = 10  # position 3, normal 3, colour 4
+
+
+@dataclass(frozen=True, eq=False)
+class VisualShape:
+    """One visual shape baked into its body's frame."""
+
+    body: int
+    """Index of the body in ``Renderer.bodies``."""
+    node: dart.dynamics.ShapeNode
+    """The DART shape node (its visual aspect holds the colour)."""
+    mesh: meshes.Mesh
+    """The shape's triangles in the body frame [m]."""
+
+
+def visual_shapes(
+    skeletons: Sequence[dart.dynamics.Skeleton], segments: int = 24
+) -> tuple[list[dart.dynamics.BodyNode], list[VisualShape]]:
+    """Walk the skeletons once: the bodies that carry visuals, and every visual shape on them.
+
+    Raises:
+        RendererError: for a shape type the renderer cannot tessellate.
+    """
+    bodies: list[dart.dynamics.BodyNode] = []
+    shapes: list[VisualShape] = []
+    for skeleton in skeletons:
+        for body in skeleton.getBodyNodes():
+            index = len(bodies)
+            for k in range(body.getNumShapeNodes()):
+                node = body.getShapeNode(k)
+                if not node.hasVisualAspect() or node.getVisualAspect().isHidden():
+                    continue
+                shape = node.getShape()
+                mesher = SHAPE_MESHERS.get(shape.getType())
+                if mesher is None:
+                    raise RendererError(
+                        f"shape node {node.getName()!r} holds a {shape.getType()}, which the renderer cannot "
+                        f"draw ({sorted(SHAPE_MESHERS)}); remove its visual aspect or use one of those"
+                    )
+                mesh = mesher(shape, segments).transformed(node.getRelativeTransform().matrix())
+                shapes.append(VisualShape(body=index, node=node, mesh=mesh))
+            if shapes and shapes[-1].body == index:
+                bodies.append(body)
+    return bodies, shapes
+
+
+def _vertex_array(shapes: Sequence[VisualShape]) -> NDArray[np.float32]:
+    """Interleaved vertices (n, 10): position, normal, colour; shapes in order (grouped by body)."""
+    blocks = [
+        np.hstack(
+            (
+                shape.mesh.positions,
+                shape.mesh.normals,
+                np.tile(shape.node.getVisualAspect().getRGBA(), (len(shape.mesh.positions), 1)),
+            )
+        )
+        for shape in shapes
+    ]
+    return np.ascontiguousarray(np.vstack(blocks), dtype=np.float32)
+
+
+def _index_array(shapes: Sequence[VisualShape]) -> tuple[NDArray[np.uint32], list[tuple[int, int]]]:
+    """All triangles as one index array, and each body's (first index, index count) in it."""
+    offsets = np.cumsum([0] + [len(shape.mesh.positions) for shape in shapes[:-1]])
+    indices = np.concatenate(
+        [shape.mesh.triangles.reshape(-1) + offset for shape, offset in zip(shapes, offsets, strict=True)]
+    ).astype(np.uint32)
+    counts = np.zeros(shapes[-1].body + 1, dtype=int)
+    for shape in shapes:
+        counts[shape.body] += shape.mesh.triangles.size
+    firsts = np.cumsum(counts) - counts
+    return indices, list(zip(firsts.tolist(), counts.tolist(), strict=True))
+
+
+class _Framebuffer:
+    """An FBO with an RGBA8 colour, an R32F z-depth colour and a depth buffer, of one size."""
+
+    def __init__(self, gl: Any, width: int, height: int) -> None:
+        self.width, self.height = width, height
+        self.fbo = gl.glGenFramebuffers(1)
+        gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self.fbo)
+        self.buffers = gl.glGenRenderbuffers(3)
+        attachments = (
+            (gl.GL_RGBA8, gl.GL_COLOR_ATTACHMENT0),
+            (gl.GL_R32F, gl.GL_COLOR_ATTACHMENT1),
+            (gl.GL_DEPTH_COMPONENT24, gl.GL_DEPTH_ATTACHMENT),
+        )
+        for buffer, (storage, attachment) in zip(self.buffers, attachments, strict=True):
+            gl.glBindRenderbuffer(gl.GL_RENDERBUFFER, buffer)
+            gl.glRenderbufferStorage(gl.GL_RENDERBUFFER, storage, width, height)
+            gl.glFramebufferRenderbuffer(gl.GL_FRAMEBUFFER, attachment, gl.GL_RENDERBUFFER, buffer)
+        gl.glDrawBuffers(2, [gl.GL_COLOR_ATTACHMENT0, gl.GL_COLOR_ATTACHMENT1])
+        status = gl.glCheckFramebufferStatus(gl.GL_FRAMEBUFFER)
+        if status != gl.GL_FRAMEBUFFER_COMPLETE:
+            raise RendererError(f"framebuffer {width}x{height} is incomplete (status {status:#x})")
+        self.rgb = np.empty((height, width, 3), dtype=np.uint8)
+        self.depth = np.empty((height, width), dtype=np.float32)
+        self.rgb_pointer = ctypes.c_void_p(self.rgb.ctypes.data)
+        self.depth_pointer = ctypes.c_void_p(self.depth.ctypes.data)
+
+
+class Renderer:
+    """Draws every visual shape of some DART skeletons; one GL context per renderer.
+
+    Args:
+        skeletons: the skeletons to draw (their visual shapes are read now; see ``rebuild``).
+        config: backend, lighting, background and tessellation.
+    """
+
+    def __init__(
+        self, skeletons: Sequence[dart.dynamics.Skeleton], config: RendererConfig | None = None
+    ) -> None:
+        self.config = config or RendererConfig()
+        self._skeletons = list(skeletons)
+        self.context: GLContext = create_context(self.config.backend)
+        from OpenGL import GL
+        from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels as raw_read_pixels
+        from OpenGL.raw.GL.VERSION.GL_1_1 import glDrawElements as raw_draw_elements
+        from OpenGL.raw.GL.VERSION.GL_2_0 import glUniformMatrix4fv as raw_uniform_matrix
+
+        # The per-frame calls go to PyOpenGL's raw bindings with ready pointers: no argument wrapping.
+        self._gl = GL
+        self._read_pixels = raw_read_pixels
+        self._uniform_matrix = raw_uniform_matrix
+        self._draw = raw_draw_elements
+        self._camera: CameraModel | None = None
+        self._view = np.eye(4)
+        self._projection = np.eye(4, dtype=np.float32)
+        self._framebuffers: dict[tuple[int, int], _Framebuffer] = {}
+        self._program = 0
+        self._vao = GL.glGenVertexArrays(1)
+        self._vbo, self._ibo = GL.glGenBuffers(2)
+        self.light = self.config.light
+        self.rebuild()
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+
+    @property
+    def backend(self) -> str:
+        """The GL backend in use: ``osmesa`` or ``egl``."""
+        return self.context.name
+
+    # Scene ------------------------------------------------------------------------------------------
+
+    def rebuild(self) -> None:
+        """Walk the skeletons' visual shapes again and upload them (after adding or changing shapes)."""
+        gl = self._gl
+        self.context.make_current()
+        self.bodies, self.shapes = visual_shapes(self._skeletons, self.config.segments)
+        if not self.shapes:
+            raise RendererError("the skeletons hold no visual shapes to draw")
+        # Bodies that no joint moves keep their transform: fetch them once, not every frame.
+        self._moving = [i for i, b in enumerate(self.bodies) if b.getNumDependentGenCoords() > 0]
+        self._world_from_body = np.empty((len(self.bodies), 4, 4))
+        for i, body in enumerate(self.bodies):
+            self._world_from_body[i] = body.getWorldTransform().matrix()
+        self._eye_from_body = np.empty((len(self.bodies), 4, 4), dtype=np.float32)
+        address = self._eye_from_body.ctypes.data
+        self._matrix_pointers = [ctypes.c_void_p(address + 64 * i) for i in range(len(self.bodies))]
+        if self._program == 0:
+            self._compile()
+        self._vertices = _vertex_array(self.shapes)
+        indices, ranges = _index_array(self.shapes)
+        # Byte offsets into the index buffer, as the pointers glDrawElements takes.
+        self._ranges = [(count, ctypes.c_void_p(4 * first)) for first, count in ranges]
+        gl.glBindVertexArray(self._vao)
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
+        gl.glBufferData(gl.GL_ARRAY_BUFFER, self._vertices.nbytes, self._vertices, gl.GL_STATIC_DRAW)
+        gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self._ibo)
+        gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, indices.nbytes, indices, gl.GL_STATIC_DRAW)
+        stride = _FLOATS_PER_VERTEX * 4
+        for location, (size, offset) in enumerate(((3, 0), (3, 3), (4, 6))):
+            gl.glEnableVertexAttribArray(location)
+            gl.glVertexAttribPointer(location, size, gl.GL_FLOAT, False, stride, ctypes.c_void_p(offset * 4))
+        self.set_light(self.light)
+
+    def refresh_colors(self) -> None:
+        """Read every visual shape's colour from DART again (after randomising colours); cheap."""
+        gl = self._gl
+        self.context.make_current()
+        start = 0
+        for shape in self.shapes:
+            end = start + len(shape.mesh.positions)
+            self._vertices[start:end, 6:10] = shape.node.getVisualAspect().getRGBA()
+            start = end
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
+        gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, self._vertices.nbytes, self._vertices)
+
+    def set_light(self, light: LightConfig) -> None:
+        """Use ``light`` from the next frame on."""
+        gl = self._gl
+        self.light = light
+        direction = -np.asarray(light.direction, dtype=float)
+        self._to_light = (direction / np.linalg.norm(direction)).astype(np.float32)
+        gl.glUseProgram(self._program)
+        gl.glUniform1f(self._uniforms["u_intensity"], light.intensity)
+        gl.glUniform1f(self._uniforms["u_ambient"], light.ambient)
+
+    def _compile(self) -> None:
+        gl = self._gl
+        from OpenGL.GL import shaders
+
+        try:
+            program = shaders.compileProgram(
+                shaders.compileShader(_VERTEX_SHADER, gl.GL_VERTEX_SHADER),
+                shaders.compileShader(_FRAGMENT_SHADER, gl.GL_FRAGMENT_SHADER),
+                validate=False,
+            )
+        except (RuntimeError, shaders.ShaderCompilationError) as error:
+            raise RendererError(f"the renderer's shaders do not compile on this driver: {error}") from error
+        self._program = program
+        gl.glUseProgram(program)
+        names = ("u_eye_from_body", "u_projection", "u_to_light", "u_intensity", "u_ambient")
+        self._uniforms = {name: gl.glGetUniformLocation(program, name) for name in names}
+
+    def _framebuffer(self, width: int, height: int) -> _Framebuffer:
+        framebuffer = self._framebuffers.get((width, height))
+        if framebuffer is None:
+            framebuffer = self._framebuffers[(width, height)] = _Framebuffer(self._gl, width, height)
+        return framebuffer
+
+    # Frames -----------------------------------------------------------------------------------------
+
+    def render(self, camera: CameraModel) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """One frame through ``camera``.
+
+        Returns:
+            rgb: (height, width, 3) uint8, top row first.
+            depth: (height, width) float32 z-depth along the optical axis [m]; ``camera.far`` where
+                nothing is seen.
+        """
+        gl = self._gl
+        self.context.make_current()
+        world_from_body = self._world_from_body
+        for i in self._moving:
+            world_from_body[i] = self.bodies[i].getWorldTransform().matrix()
+        view, projection = self._camera_matrices(camera)
+        np.matmul(view, world_from_body, out=self._eye_from_body, casting="same_kind")
+        framebuffer = self._framebuffer(camera.width, camera.height)
+        gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, framebuffer.fbo)
+        gl.glViewport(0, 0, camera.width, camera.height)
+        gl.glClearBufferfv(gl.GL_COLOR, 0, self.config.background)
+        gl.glClearBufferfv(gl.GL_COLOR, 1, (camera.far, 0.0, 0.0, 0.0))
+        gl.glClearBufferfv(gl.GL_DEPTH, 0, (1.0,))
+        gl.glUseProgram(self._program)
+        uniforms = self._uniforms
+        self._uniform_matrix(uniforms["u_projection"], 1, True, projection.ctypes.data_as(ctypes.c_void_p))
+        to_light = view[:3, :3] @ self._to_light  # the shader lights in the eye frame
+        gl.glUniform3f(uniforms["u_to_light"], to_light[0], to_light[1], to_light[2])
+        gl.glBindVertexArray(self._vao)
+        location, upload, draw = uniforms["u_eye_from_body"], self._uniform_matrix, self._draw
+        triangles, index_type = gl.GL_TRIANGLES, gl.GL_UNSIGNED_INT
+        for pointer, (count, offset) in zip(self._matrix_pointers, self._ranges, strict=True):
+            upload(location, 1, True, pointer)
+            draw(triangles, count, index_type, offset)
+        w, h = camera.width, camera.height
+        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
+        self._read_pixels(0, 0, w, h, gl.GL_RGB, gl.GL_UNSIGNED_BYTE, framebuffer.rgb_pointer)
+        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT1)
+        self._read_pixels(0, 0, w, h, gl.GL_RED, gl.GL_FLOAT, framebuffer.depth_pointer)
+        return framebuffer.rgb.copy(), framebuffer.depth.copy()
+
+    def _camera_matrices(self, camera: CameraModel) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
+        """The GL view (4, 4) and projection (4, 4) of ``camera``, kept while the same camera is used."""
+        if self._camera is not camera:
+            projection = camera.gl_projection()
+            # Rows come back from glReadPixels bottom first; drawing upside down makes them top first.
+            projection[1] *= -1.0
+            self._camera = camera
+            self._view = camera.gl_view()
+            self._projection = projection.astype(np.float32)
+        return self._view, self._projection
+
+    def close(self) -> None:
+        """Release the GL context."""
+        self.context.close()

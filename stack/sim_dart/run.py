@@ -1,0 +1,81 @@
+"""``python -m stack.sim_dart.run``: run the simulator.
+
+Local mode (until the bus node wraps it): one episode from ``--seed``, a scripted reach and grasp,
+a printout of each phase, and a PNG of the camera at the end of each phase, side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from stack.sim_dart.config import (
+    OBJECT_PRESETS,
+    RandomizationConfig,
+    SceneCameraConfig,
+    SimConfig,
+    WristCameraConfig,
+)
+from stack.sim_dart.driver import SimDriver
+from stack.sim_dart.scripted import PhaseRecord, scripted_grasp
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m stack.sim_dart.run",
+        description="Run the DART simulator locally: a scripted reach and grasp of the target from one "
+        "seeded episode, printing each phase and writing the camera's frames to a PNG.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="episode seed: object placement and randomisation"
+    )
+    parser.add_argument(
+        "--camera", choices=("scene", "wrist"), default="scene", help="camera whose frames are saved"
+    )
+    parser.add_argument("--size", type=int, default=84, help="image width and height [px]")
+    parser.add_argument("--object", choices=sorted(OBJECT_PRESETS), default="cube", help="target object")
+    parser.add_argument(
+        "--randomize",
+        action="store_true",
+        help="switch on all domain randomisation (light, colours, camera, noise)",
+    )
+    parser.add_argument(
+        "--png", type=Path, default=Path("runs/sim_dart/grasp.png"), help="where to write the frames"
+    )
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    config = SimConfig(
+        object=OBJECT_PRESETS[args.object],
+        scene_camera=SceneCameraConfig(width=args.size, height=args.size),
+        wrist_camera=WristCameraConfig(width=args.size, height=args.size),
+        randomization=RandomizationConfig.all_on() if args.randomize else RandomizationConfig(),
+    )
+    driver = SimDriver(config=config, seed=args.seed)
+    frames: list[np.ndarray] = []
+    with driver:
+        driver.activate()
+        where = np.round(driver.object_pose()[:3, 3], 3)
+        print(f"seed {args.seed}: object at {where} m; renderer on {driver.renderer.backend}")
+
+        def snapshot(_: PhaseRecord) -> None:
+            frames.append(driver.render(args.camera)[0])
+
+        report = scripted_grasp(driver, on_phase=snapshot)
+    print(report.summary())
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    from PIL import Image
+
+    Image.fromarray(np.concatenate(frames, axis=1)).save(args.png)
+    print(f"wrote {args.png} ({len(frames)} frames: {', '.join(p.name for p in report.phases)})")
+    return 0 if report.success else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+import dartpy as dart
+import numpy as np
+import pytest
+
+from stack.robot.dh import JOINT_LIMITS
+from stack.robot.scene import WORKSPACE
+from stack.robot.urdf import FINGER_TRAVEL, JOINT_EFFORT_LIMITS, JOINT_VELOCITY_LIMITS
+from stack.sim_dart.config import OBJECT_PRESETS, ObjectConfig, PhysicsConfig, SimConfig
+from stack.sim_dart.exceptions import SimConfigError
+from stack.sim_dart.reach import TcpIk, down_rotation
+from stack.sim_dart.world import ArmWorld, object_height
+
+
+@pytest.fixture(scope="module")
+def world() -> ArmWorld:
+    return ArmWorld()
+
+
+def test_the_arm_is_welded_to_the_world_and_servo_driven(world: ArmWorld) -> None:
+    assert world.arm.getRootJoint().getType() == "WeldJoint"
+    for joint in (*world.arm_joints, *world.finger_joints):
+        assert joint.getActuatorType() == dart.dynamics.ActuatorType.SERVO
+    np.testing.assert_allclose(np.asarray(world.arm.getForceUpperLimits())[:6], JOINT_EFFORT_LIMITS)
+    # The URDF's pure frames carry no dummy kilograms at the wrist.
+    for name in ("flange", "tcp", "wrist_camera"):
+        assert world.arm.getBodyNode(name).getMass() < 0.01
+
+
+def test_home_pose_puts_the_gripper_down_above_the_table(world: ArmWorld) -> None:
+    state = world.reset(seed=0)
+    np.testing.assert_allclose(state.tcp_pose[:3, 3], world.config.home_tcp, atol=1e-4)
+    np.testing.assert_allclose(state.tcp_pose[:3, 2], (0.0, 0.0, -1.0), atol=1e-4)
+    assert state.gripper == pytest.approx(1.0)
+    np.testing.assert_allclose(state.fingers, FINGER_TRAVEL)
+
+
+def test_tcp_pose_agrees_with_pinocchio(world: ArmWorld) -> None:
+    q = np.array([0.3, -0.2, 1.0, 0.4, -0.9, 0.5])
+    world.reset(positions=q)
+    np.testing.assert_allclose(world.tcp_pose(), TcpIk().forward(q), atol=1e-9)
+
+
+def test_the_arm_holds_its_pose_against_gravity(world: ArmWorld) -> None:
+    state = world.reset(seed=0)
+    world.step(steps=250)  # 1 s
+    np.testing.assert_allclose(world.joint_positions(), state.positions, atol=1e-3)
+    np.testing.assert_allclose(world.joint_velocities(), 0.0, atol=1e-3)
+
+
+def test_servos_track_a_set_point_within_the_speed_limits(world: ArmWorld) -> None:
+    start = world.reset(seed=0).positions
+    goal = start + np.array([0.3, -0.2, 0.2, 0.5, -0.3, 0.6])
+    world.set_targets(goal, 0.3)
+    peak = np.zeros(6)
+    for _ in range(50):  # 2 s
+        world.step()
+        peak = np.maximum(peak, np.abs(world.joint_velocities()))
+    np.testing.assert_allclose(world.joint_positions(), goal, atol=2e-3)
+    assert world.gripper_opening() == pytest.approx(0.3, abs=0.01)
+    limits = np.asarray(JOINT_VELOCITY_LIMITS)
+    assert np.all(peak <= limits * 1.01)
+    assert np.any(peak > 0.5 * limits), "the move should reach the speed limit of some joint"
+
+
+def test_a_set_point_beyond_a_limit_stops_at_the_limit(world: ArmWorld) -> None:
+    q = world.reset(seed=0).positions.copy()
+    q[3] = JOINT_LIMITS[3] - 0.05
+    world.reset(positions=q)
+    target = q.copy()
+    target[3] = JOINT_LIMITS[3] + 0.5
+    world.set_targets(target, 1.0)
+    world.step(steps=200)
+    assert world.joint_positions()[3] <= JOINT_LIMITS[3] + 1e-3
+    assert world.joint_positions()[3] > JOINT_LIMITS[3] - 0.01
+
+
+def test_joint_torques_stay_within_the_effort_limits(world: ArmWorld) -> None:
+    world.reset(seed=0)
+    # A fast move up and round, touching nothing: the constraint forces are the servos' alone.
+    world.set_targets(world.home_positions + np.array([1.0, -0.5, -0.3, 0.8, 0.5, 1.0]), 0.0)
+    saturated = np.zeros(6, dtype=bool)
+    for _ in range(100):
+        world.physics_step()
+        assert not any(
+            c.involves(name) for c in world.contacts() for name in world.config.physics.collide_bodies
+        )
+        forces = np.abs(np.asarray(world.arm.getConstraintForces())[:6])
+        assert np.all(forces <= np.asarray(JOINT_EFFORT_LIMITS) * 1.001)
+        saturated |= forces >= np.asarray(JOINT_EFFORT_LIMITS) * 0.999
+    assert saturated[:3].any(), "the move should need the full effort of a main axis"
+
+
+def test_placement_is_seeded_on_the_table_inside_the_box_and_reachable(world: ArmWorld) -> None:
+    margin = world.config.object.margin
+    ik = TcpIk()
+    for seed in range(20):
+        pose = world.reset(seed=seed).object_pose
+        again = world.reset(seed=seed).object_pose
+        np.testing.assert_array_equal(pose, again)
+        x, y, z = pose[:3, 3]
+        assert WORKSPACE.low[0] + margin <= x <= WORKSPACE.high[0] - margin
+        assert WORKSPACE.low[1] + margin <= y <= WORKSPACE.high[1] - margin
+        assert z == pytest.approx(0.02)
+        assert ik.solve(pose[:3, 3], down_rotation(0.0), world.home_positions).converged
+    assert not np.allclose(world.reset(seed=1).object_pose, world.reset(seed=2).object_pose)
+
+
+def test_the_far_corner_is_not_drawn_when_out_of_reach(world: ArmWorld) -> None:
+    # With the gripper pointing down the arm cannot reach the box's far corner at table height.
+    assert not world.reachable(np.array([WORKSPACE.high[0], WORKSPACE.high[1], 0.02]))
+
+
+def test_a_resting_object_touches_the_table_and_is_not_held(world: ArmWorld) -> None:
+    world.reset(seed=3)
+    world.step()
+    state = world.state()
+    assert any(contact.involves("object", "table") for contact in state.contacts)
+    assert not state.held
+    for contact in state.contacts:
+        np.testing.assert_allclose(np.linalg.norm(contact.normal), 1.0, atol=1e-6)
+    # It stays where it was put.
+    np.testing.assert_allclose(state.object_pose[:3, 3], world.reset(seed=3).object_pose[:3, 3], atol=1e-4)
+
+
+@pytest.mark.parametrize("name", sorted(OBJECT_PRESETS))
+def test_every_object_preset_rests_on_the_table(name: str) -> None:
+    config = OBJECT_PRESETS[name]
+    world = ArmWorld(SimConfig(object=config))
+    world.reset(seed=5)
+    world.step(steps=100)
+    assert world.object_pose()[2, 3] == pytest.approx(object_height(config) / 2, abs=1e-3)
+
+
+def test_bad_configurations_are_refused_with_the_fix() -> None:
+    with pytest.raises(SimConfigError, match="collision detector"):
+        ArmWorld(SimConfig(physics=PhysicsConfig(collision_detector="havok")))
+    with pytest.raises(SimConfigError, match="object shape"):
+        ArmWorld(SimConfig(object=ObjectConfig(shape="torus")))
+    with pytest.raises(SimConfigError, match="fingers"):
+        ObjectConfig(size=(0.1, 0.1, 0.1))
+    with pytest.raises(SimConfigError, match="time_step"):
+        PhysicsConfig(time_step=0.05)
+    with pytest.raises(SimConfigError, match="reach"):
+        ArmWorld(SimConfig(home_tcp=(2.0, 0.0, 0.3)))
