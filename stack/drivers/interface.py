@@ -10,6 +10,7 @@ import abc
 import enum
 from dataclasses import dataclass, field
 from types import TracebackType
+from typing import Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,7 +66,9 @@ class ArmDriver(abc.ABC):
 
     A subclass implements four methods: ``_connect``, ``_disconnect``, ``read_state`` and
     ``_write``. Commands pass through ``send`` only, which refuses them unless the driver is
-    active and clips them to the joint ranges first.
+    active and clips them to the joint ranges first. A driver whose hardware must be told when
+    commands start and stop also overrides ``_on_activate`` / ``_on_deactivate``, and one that
+    keeps counters of its link reports them through ``diagnostics``.
     """
 
     lower: NDArray[np.float64] = field(default_factory=lambda: -JOINT_LIMITS.copy())
@@ -90,6 +93,18 @@ class ArmDriver(abc.ABC):
     def _write(self, command: JointCommand) -> None:
         """Pass an already-clipped command to the arm."""
 
+    def _on_activate(self) -> None:
+        """Prepare the arm to follow commands; raise ``LifecycleError`` to refuse. No-op by default."""
+        return None
+
+    def _on_deactivate(self) -> None:
+        """Make the arm hold its last set-point. No-op by default."""
+        return None
+
+    def diagnostics(self) -> dict[str, int | float | str | bool]:
+        """Counters and health of the link to the arm, for status reports; empty by default."""
+        return {}
+
     def connect(self) -> None:
         """Connect; the driver is then configured and holds until activated."""
         if self.state is LifecycleState.UNCONFIGURED:
@@ -106,11 +121,15 @@ class ArmDriver(abc.ABC):
         """Allow commands."""
         if self.state is LifecycleState.UNCONFIGURED:
             raise LifecycleError("connect the driver before activating it")
+        if self.state is LifecycleState.ACTIVE:
+            return
+        self._on_activate()
         self.state = LifecycleState.ACTIVE
 
     def deactivate(self) -> None:
         """Refuse commands; the arm holds its last set-point."""
         if self.state is LifecycleState.ACTIVE:
+            self._on_deactivate()
             self.state = LifecycleState.INACTIVE
 
     def clip(self, command: JointCommand) -> JointCommand:
@@ -118,6 +137,7 @@ class ArmDriver(abc.ABC):
 
         Raises:
             DriverError: for a wrong shape or a non-finite value, which no clipping can repair.
+
         """
         positions = np.asarray(command.positions, dtype=float)
         if positions.shape != self.lower.shape:
@@ -132,6 +152,7 @@ class ArmDriver(abc.ABC):
         Raises:
             LifecycleError: unless the driver is active.
             DriverError: for a malformed command.
+
         """
         if self.state is not LifecycleState.ACTIVE:
             raise LifecycleError(f"driver is {self.state.value}; activate it before sending commands")
@@ -139,7 +160,7 @@ class ArmDriver(abc.ABC):
         self._write(sent)
         return sent
 
-    def __enter__(self) -> ArmDriver:
+    def __enter__(self) -> Self:
         self.connect()
         return self
 

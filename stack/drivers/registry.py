@@ -24,6 +24,7 @@ def make_driver(name: str, **kwargs: object) -> ArmDriver:
 
     Raises:
         DriverError: for an unknown name, listing the known ones.
+
     """
     if name not in DRIVERS:
         raise DriverError(f"unknown driver {name!r}; choose one of {sorted(DRIVERS)}")

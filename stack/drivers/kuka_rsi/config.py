@@ -16,6 +16,7 @@ def parse_address(address: str) -> tuple[str, int]:
 
     Raises:
         RsiError: for a missing or non-numeric port.
+
     """
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
@@ -30,13 +31,13 @@ class RsiConfig:
     host: str = "0.0.0.0"
     """Address this computer receives ``<Rob>`` packets on (the controller's ``IP_NUMBER``)."""
     port: int = 59152
-    """UDP port this computer receives ``<Rob>`` packets on (the controller's ``PORT``); 0 picks a free one."""
+    """UDP port this computer receives ``<Rob>`` packets on (the controller's ``PORT``); 0: any free one."""
     sen_type: str = "ImFree"
     """``Type`` attribute of each ``<Sen>`` answer (the controller's ``SENTYPE``)."""
     cycle_time: float = 0.004
     """The controller's RSI cycle [s]: 0.004 with IPO_FAST, 0.012 with IPO."""
     max_step_deg: float = 0.1
-    """Largest change of any axis correction from one answer to the next [deg]; 0.1 deg per 4 ms is 25 deg/s."""
+    """Largest change of any axis correction from one answer to the next [deg]; 0.1 per 4 ms is 25 deg/s."""
     miss_limit: int = 25
     """Consecutive cycles without an answer after which the driver goes inactive and holds."""
     joint_lower: tuple[float, ...] = field(default_factory=lambda: tuple(float(v) for v in -JOINT_LIMITS))

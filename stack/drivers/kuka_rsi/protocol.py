@@ -45,6 +45,7 @@ DECIMALS = 4
 MAX_PACKET = 8192
 """Largest datagram accepted [bytes]; a full ``<Rob>`` with every optional element is about 1.5 kB."""
 
+_IPOC_WRAP = 2**32
 _SEN_TYPE = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]*")
 
 
@@ -78,6 +79,17 @@ class SenPacket:
     """Axis corrections AK A1..A6, shape (6,) [deg], relative to the set-point when RSI started."""
 
 
+def ipoc_delta(new: int, old: int) -> int:
+    """``new - old`` for two IPOC stamps, across the wrap of the controller's 32-bit millisecond counter.
+
+    Stamps below 2**32 are compared modulo 2**32 (the counter wraps after 49.7 days), so the
+    result lies in [-2**31, 2**31); larger stamps are compared as they are.
+    """
+    if new >= _IPOC_WRAP or old >= _IPOC_WRAP:
+        return new - old
+    return (new - old + _IPOC_WRAP // 2) % _IPOC_WRAP - _IPOC_WRAP // 2
+
+
 def check_sen_type(sen_type: str) -> str:
     """``sen_type`` if it can be written as the ``Type`` attribute, else a clear error."""
     if not _SEN_TYPE.fullmatch(sen_type):
@@ -104,20 +116,29 @@ def _parse_document(data: bytes, root_tag: str) -> ET.Element:
     return root
 
 
+def _value(element: ET.Element, name: str) -> float:
+    text = element.get(name)
+    if text is None:
+        raise RsiProtocolError(f"<{element.tag}> lacks attribute {name}")
+    try:
+        value = float(text)
+    except ValueError:
+        raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not a number") from None
+    if not math.isfinite(value):
+        raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not finite")
+    return value
+
+
 def _values(element: ET.Element, names: tuple[str, ...]) -> NDArray[np.float64]:
-    values = np.empty(len(names))
-    for i, name in enumerate(names):
-        text = element.get(name)
-        if text is None:
-            raise RsiProtocolError(f"<{element.tag}> lacks attribute {name}")
-        try:
-            value = float(text)
-        except ValueError:
-            raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not a number") from None
-        if not math.isfinite(value):
-            raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not finite")
-        values[i] = value
-    return values
+    attributes = element.attrib
+    try:
+        values = [float(attributes[name]) for name in names]
+        if all(math.isfinite(value) for value in values):
+            return np.array(values)
+    except (KeyError, ValueError):
+        pass
+    # The fast path failed: go attribute by attribute to name the defect.
+    return np.array([_value(element, name) for name in names])
 
 
 def _natural(text: str | None, what: str) -> int:
@@ -143,6 +164,7 @@ def parse_rob(data: bytes) -> RobPacket:
     Raises:
         RsiProtocolError: for anything but a well-formed ``<Rob>`` with finite ``AIPos`` and
             ``ASPos`` (A1..A6) and an integer ``IPOC``, naming the first defect found.
+
     """
     root = _parse_document(data, "Rob")
     found: dict[str, NDArray[np.float64]] = {}
@@ -191,6 +213,7 @@ def build_sen(
 
     Raises:
         RsiProtocolError: for a non-finite correction or a wrong count.
+
     """
     return f'<Sen Type="{sen_type}"><AK {_attributes(AXES, corrections)}/><IPOC>{ipoc}</IPOC></Sen>'.encode()
 
@@ -200,6 +223,7 @@ def parse_sen(data: bytes) -> SenPacket:
 
     Raises:
         RsiProtocolError: for anything but a well-formed ``<Sen>`` with finite ``AK`` and an ``IPOC``.
+
     """
     root = _parse_document(data, "Sen")
     element = root.find("AK")

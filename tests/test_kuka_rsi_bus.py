@@ -1,0 +1,102 @@
+"""Over the bus: the IK controller node and a scripted policy drive the RSI arm node to a target.
+
+Three real processes beside this one (the controller emulator and ``python -m stack.drivers.kuka_rsi``
+on loopback UDP and Zenoh); the IK node and the policy run here, unchanged from the simulator's
+loop. Free ports, multicast scouting off, every wait bounded.
+"""
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from test_kuka_rsi_driver import ROOT, emulator, free_udp_port
+
+from stack.bus.ik_node import IkNode, IkNodeConfig, IkQpController
+from stack.bus.messages import CARTESIAN, JOINT_STATE, CartesianCommand
+from stack.bus.node import Node, Received
+from stack.bus.session import BusConfig
+from stack.drivers import JointState
+from stack.ik_qp import IkConfig, IkSolver, Kinematics
+
+TARGET = np.array([0.45, 0.15, 0.15])
+"""TCP target inside the workspace box [m]."""
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+class ScriptedPolicy:
+    """Answers each joint state with a Cartesian step toward ``TARGET``, stamped with the state's stamp."""
+
+    def __init__(self, node: Node) -> None:
+        self.kinematics = Kinematics()
+        self.lock = threading.Lock()
+        self.distance = math.inf
+        self.states = 0
+        self.out = node.publisher(node.keys.cmd_cartesian, CARTESIAN)
+        node.subscribe(node.keys.joint_states, JOINT_STATE, self.on_state)
+
+    def on_state(self, sample: Received[JointState]) -> None:
+        with self.lock:
+            self.kinematics.update(sample.value.positions)
+            error = TARGET - self.kinematics.position
+            self.distance = float(np.linalg.norm(error))
+            self.states += 1
+        step = error * min(1.0, 0.03 / max(self.distance, 1e-9))
+        self.out.put(CartesianCommand(delta=step, stamp=sample.value.stamp))
+
+
+def test_ik_and_policy_drive_the_rsi_arm_over_the_bus(tmp_path: Path) -> None:
+    home = IkSolver(IkConfig()).reach(np.zeros(6), [0.6, 0.0, 0.3])
+    assert home.converged
+    udp, zenoh_port = free_udp_port(), free_tcp_port()
+    arm_endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    with emulator(udp, tmp_path, cycles=20_000, start=np.rad2deg(home.q), max_late=50) as run:
+        args = [sys.executable, "-m", "stack.drivers.kuka_rsi", "--rsi", f"127.0.0.1:{udp}"]
+        args += ["--listen", arm_endpoint, "--no-camera", "--duration", "60", "--connect-timeout", "20"]
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        arm = subprocess.Popen(args, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+        bus = BusConfig(connect=(arm_endpoint,))
+        ik = IkNode(IkQpController(IkConfig(dt=0.05)), IkNodeConfig(match_stamp=True), bus)
+        worker = threading.Thread(target=ik.run, kwargs={"duration": 60.0}, daemon=True)
+        worker.start()
+        try:
+            with Node("policy", bus) as node:
+                policy = ScriptedPolicy(node)
+                deadline = time.monotonic() + 40.0
+                while time.monotonic() < deadline and arm.poll() is None:
+                    with policy.lock:
+                        if policy.distance < 1e-3:
+                            break
+                    time.sleep(0.05)
+                with policy.lock:
+                    distance, states = policy.distance, policy.states
+        finally:
+            ik.close()
+            worker.join(timeout=5.0)
+            arm.send_signal(signal.SIGINT)
+            try:
+                _, log = arm.communicate(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                arm.kill()
+                _, log = arm.communicate()
+        run.finish()
+    assert distance < 1e-3, (
+        f"TCP {distance:.4f} m from the target after {states} states; arm node log:\n{log}"
+    )
+    assert ik.processed > 10
+    # What the controller saw: smooth motion within the per-cycle step, and the arm at the target.
+    assert run.summary["max_step_deg"] <= 0.1 + 1e-9
+    kinematics = Kinematics()
+    kinematics.update(np.deg2rad(run.records["aipos"][-1]))
+    assert math.dist(kinematics.position, TARGET) < 2e-3
