@@ -71,9 +71,9 @@ class ArmDriver(abc.ABC):
     keeps counters of its link reports them through ``diagnostics``.
     """
 
-    lower: NDArray[np.float64] = field(default_factory=lambda: -JOINT_LIMITS.copy())
+    lower: NDArray[np.float64] = field(default_factory=lambda: -JOINT_LIMITS.copy(), kw_only=True)
     """Lower joint position limits, shape (6,) [rad]."""
-    upper: NDArray[np.float64] = field(default_factory=lambda: JOINT_LIMITS.copy())
+    upper: NDArray[np.float64] = field(default_factory=lambda: JOINT_LIMITS.copy(), kw_only=True)
     """Upper joint position limits, shape (6,) [rad]."""
     state: LifecycleState = field(default=LifecycleState.UNCONFIGURED, init=False)
 

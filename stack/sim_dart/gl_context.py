@@ -252,6 +252,9 @@ def create_context(backend: str | None = None, environ: Mapping[str, str] | None
     """
     name = choose_backend(environ, requested=backend)
     _select_platform(name)
+    # llvmpipe's worker threads do not survive fork(): a process that has rendered would hang its
+    # forked children (vector envs) at their first frame. One thread renders small frames as fast.
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     try:
         return BACKENDS[name]()
     except GLBackendError:

@@ -1,0 +1,233 @@
+"""Training throughput: this stack's PPO trainer against Stable-Baselines3's PPO (CnnPolicy).
+
+Both train on the same env for the same number of env steps, one after the other in this process,
+with the same torch thread count: ours with the paper's preset (full-batch 80 + 80 steps per epoch
+of 4000, early stop on KL) and with the ``minibatch`` preset (10 + 10 passes of minibatches of 500),
+SB3 with its PPO defaults (2048 steps per rollout, 10 epochs of minibatches of 64, one NatureCNN
+shared by actor and critic). Throughput is env steps per second of wall time, updates included.
+
+The paper's schedule runs every image through a network about 100 times per epoch (the policy
+steps before the KL stop plus 80 value steps); SB3's defaults run each image 10 times through a
+larger network. The ratio therefore depends on how the env's own step time compares with these.
+
+Before that, it times one full-batch gradient step (forward, backward, Adam) of the critic on 4000
+images for three CNN sizes, the measurement behind ``NetworkConfig``'s default channels, and
+projects the paper's whole schedule (50 epochs of 4000 steps) from the measured epochs.
+
+The env is ``stack/ArmGrasp-v0`` when it is registered (``--env auto``, the default) or a dummy
+84x84x4 env (random images, 100-step episodes) with ``--env dummy``.
+
+    python bench/train.py            # table
+    python bench/train.py --json     # one JSON object
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+# Runnable as `python bench/train.py` from a checkout, installed or not.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import stack  # noqa: F401 (registers stack/ArmGrasp-v0 where the env exists)
+from stack.policy.config import NetworkConfig, TrainConfig, get_preset
+from stack.policy.networks import OBS_SHAPE, ActorCritic, preprocess
+from stack.policy.ppo import PPO
+from stack.policy.train import train, tune_allocator
+
+ARM_ENV = "stack/ArmGrasp-v0"
+PAPER_EPOCHS, PAPER_STEPS = 50, 4000
+SIZES: dict[str, NetworkConfig] = {
+    "nature": NetworkConfig(channels=(32, 64, 64), kernels=(8, 4, 3), strides=(4, 2, 1), hidden=512),
+    "small": NetworkConfig(channels=(16, 32, 32), kernels=(8, 4, 3), strides=(4, 2, 1)),
+    "ours": NetworkConfig(),
+}
+
+
+class DummyImageEnv(gym.Env):
+    """Random (4, 84, 84) uint8 images, Box(-1, 1, (3,)) actions, random rewards, 100-step episodes."""
+
+    def __init__(self, reward_mode: str = "hierarchical", obs_mode: str = "rgbd") -> None:
+        self.observation_space = gym.spaces.Box(0, 255, OBS_SHAPE, dtype=np.uint8)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.steps = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.steps += 1
+        truncated = self.steps >= 100
+        return self._obs(), float(self.np_random.normal()), False, truncated, {"is_success": False}
+
+    def _obs(self) -> np.ndarray:
+        return self.np_random.integers(0, 256, size=OBS_SHAPE, dtype=np.uint8)
+
+
+def time_full_batch_step(cfg: NetworkConfig, batch: int, repeats: int) -> float:
+    """Median wall time [s] of one critic step (forward, backward, Adam) on ``batch`` images."""
+    ac = ActorCritic(cfg=cfg)
+    ppo = PPO(ac, TrainConfig().ppo)
+    obs = torch.randint(
+        0, 256, (batch, *OBS_SHAPE), dtype=torch.uint8, generator=torch.Generator().manual_seed(0)
+    )
+    x = preprocess(obs)
+    ret = torch.zeros(batch)
+    times = []
+    for _ in range(repeats + 1):
+        start = time.perf_counter()
+        ppo.v_optimizer.zero_grad()
+        ppo.loss_v(x, ret).backward()
+        ppo.v_optimizer.step()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times[1:])  # the first step also allocates
+
+
+def run_ours(
+    env_id: str, make_env: Any, steps: int, seed: int, threads: int, num_envs: int, preset: str
+) -> dict[str, Any]:
+    """Our trainer with ``preset``, ``steps`` env steps (whole epochs of 4000)."""
+    epochs = max(1, steps // PAPER_STEPS)
+    with tempfile.TemporaryDirectory() as out:
+        config = dataclasses.replace(
+            get_preset(preset),
+            env_id=env_id,
+            seed=seed,
+            epochs=epochs,
+            steps_per_epoch=PAPER_STEPS,
+            num_envs=num_envs,
+            out_dir=Path(out),
+            torch_threads=threads,
+            progress=False,
+            tensorboard=False,
+        )
+        start = time.perf_counter()
+        result = train(config, make_env=make_env)
+        wall = time.perf_counter() - start
+    rows = result.rows
+    return {
+        "steps": epochs * PAPER_STEPS,
+        "wall_s": wall,
+        "steps_per_s": epochs * PAPER_STEPS / wall,
+        "rollout_s_per_epoch": statistics.mean(r["rollout_s"] for r in rows),
+        "update_s_per_epoch": statistics.mean(r["update_s"] for r in rows),
+        "pi_steps_per_epoch": statistics.mean(r["pi_steps"] for r in rows),
+        "epoch_s": wall / epochs,
+    }
+
+
+def run_sb3(make_env: Any, steps: int, seed: int, threads: int, num_envs: int) -> dict[str, Any]:
+    """SB3 PPO with ``CnnPolicy`` and its defaults for ``steps`` env steps (whole rollouts of 2048)."""
+    from stable_baselines3 import PPO as SB3PPO
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    torch.set_num_threads(threads)
+    env = make_env() if num_envs == 1 else SubprocVecEnv([make_env] * num_envs)
+    model = SB3PPO("CnnPolicy", env, seed=seed, device="cpu", verbose=0)
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    wall = time.perf_counter() - start
+    env.close()
+    return {"steps": int(model.num_timesteps), "wall_s": wall, "steps_per_s": model.num_timesteps / wall}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", choices=("auto", "arm", "dummy"), default="auto", help="env to train on")
+    parser.add_argument("--steps", type=int, default=8000, help="env steps for each trainer (default 8000)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads for both trainers")
+    parser.add_argument("--num-envs", type=int, default=1, help="envs stepped in parallel, both trainers")
+    parser.add_argument("--repeats", type=int, default=5, help="timed full-batch steps per CNN size")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    args = parser.parse_args()
+
+    tune_allocator()
+    torch.set_num_threads(args.threads)
+    use_arm = args.env == "arm" or (args.env == "auto" and ARM_ENV in gym.registry)
+    if args.env == "arm" and ARM_ENV not in gym.registry:
+        print(
+            f"error: {ARM_ENV} is not registered (stack/policy/env.py missing?); use --env dummy",
+            file=sys.stderr,
+        )
+        return 2
+    env_id = ARM_ENV if use_arm else "dummy"
+
+    def make_env() -> gym.Env:
+        return gym.make(ARM_ENV) if use_arm else DummyImageEnv()
+
+    log = sys.stderr if args.json else sys.stdout
+    step_times = {}
+    for name, cfg in SIZES.items():
+        step_times[name] = time_full_batch_step(cfg, PAPER_STEPS, args.repeats)
+        print(
+            f"full-batch step on {PAPER_STEPS} images, {name:6s} {cfg.channels}: {step_times[name]:.3f} s",
+            file=log,
+        )
+    ours = run_ours(env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "paper")
+    print(f"ours (paper): {ours['steps_per_s']:.1f} steps/s", file=log)
+    minibatch = run_ours(env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "minibatch")
+    print(f"ours (minibatch): {minibatch['steps_per_s']:.1f} steps/s", file=log)
+    sb3 = run_sb3(make_env, args.steps, args.seed, args.threads, args.num_envs)
+    print(f"sb3:  {sb3['steps_per_s']:.1f} steps/s", file=log)
+
+    # The paper's schedule: 50 epochs as measured, and the worst case where KL never stops early.
+    projected_min = PAPER_EPOCHS * ours["epoch_s"] / 60
+    worst_min = PAPER_EPOCHS * (ours["rollout_s_per_epoch"] + 160 * step_times["ours"]) / 60
+    result = {
+        "env": env_id,
+        "steps": ours["steps"],
+        "threads": args.threads,
+        "num_envs": args.num_envs,
+        "ours_steps_per_s": ours["steps_per_s"],
+        "sb3_steps_per_s": sb3["steps_per_s"],
+        "ratio_ours_over_sb3": ours["steps_per_s"] / sb3["steps_per_s"],
+        "ours_minibatch_steps_per_s": minibatch["steps_per_s"],
+        "ratio_ours_minibatch_over_sb3": minibatch["steps_per_s"] / sb3["steps_per_s"],
+        "ours_rollout_s_per_epoch": ours["rollout_s_per_epoch"],
+        "ours_update_s_per_epoch": ours["update_s_per_epoch"],
+        "ours_pi_steps_per_epoch": ours["pi_steps_per_epoch"],
+        "sb3_steps": sb3["steps"],
+        "full_batch_step_s": step_times,
+        "paper_schedule_projected_min": projected_min,
+        "paper_schedule_worst_case_min": worst_min,
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+    }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print()
+    print(f"env: {env_id}, {ours['steps']} steps each, {args.num_envs} env(s), {args.threads} torch threads")
+    print(f"{'trainer':34s} {'steps/s':>9s}")
+    print(f"{'ours (paper preset, full batch)':34s} {ours['steps_per_s']:9.1f}")
+    print(f"{'ours (minibatch preset)':34s} {minibatch['steps_per_s']:9.1f}")
+    print(f"{'SB3 PPO CnnPolicy (defaults)':34s} {sb3['steps_per_s']:9.1f}")
+    print(f"ratio ours / SB3: {result['ratio_ours_over_sb3']:.2f}")
+    print(
+        f"ours per epoch: rollout {ours['rollout_s_per_epoch']:.1f} s, "
+        f"update {ours['update_s_per_epoch']:.1f} s "
+        f"({ours['pi_steps_per_epoch']:.0f} policy steps before the KL stop, 80 value steps)"
+    )
+    print(
+        f"paper schedule (50 x 4000 steps): {projected_min:.1f} min projected, "
+        f"{worst_min:.1f} min if KL never stops"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,219 @@
+"""Training checkpoints (atomic write, validated read) and the trained actor as an inference callable.
+
+A checkpoint is one ``torch.save`` file holding plain values only, so it loads with
+``weights_only=True``: the format name and version, the run's :class:`TrainConfig` as a dict, the
+number of completed epochs, the network and optimiser states, every random state (python, torch,
+the action sampler) and the per-epoch log rows. Env states need no saving: every epoch starts
+with env resets seeded from (seed, epoch).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from stack.policy.config import TrainConfig, config_from_dict, config_to_dict
+from stack.policy.exceptions import CheckpointError, InvalidConfig
+from stack.policy.networks import ActorCritic
+
+FORMAT = "stack.policy.ppo"
+"""Value of a checkpoint's ``format`` key."""
+VERSION = 1
+"""Value of a checkpoint's ``version`` key; bumped when the layout changes."""
+KEYS = (
+    "format",
+    "version",
+    "config",
+    "obs_shape",
+    "act_dim",
+    "epoch",
+    "model",
+    "pi_optimizer",
+    "v_optimizer",
+    "rng",
+    "log_rows",
+)
+"""Keys every checkpoint holds."""
+RESUMABLE_FIELDS = ("epochs", "out_dir", "resume", "progress", "tensorboard")
+"""TrainConfig fields that may differ between a checkpoint and the run that resumes it; every other
+field changes the result and must match."""
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write ``payload`` to ``path`` atomically: a temporary file in the same folder, then ``os.replace``.
+
+    A run killed while writing leaves the previous checkpoint intact.
+    """
+    path = Path(path)
+    missing = [key for key in KEYS if key not in payload]
+    if missing:
+        raise CheckpointError(f"refusing to write checkpoint {path}: payload lacks {missing}")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as file:
+        torch.save(payload, file)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Read and validate a checkpoint written by :func:`save_checkpoint`.
+
+    Raises:
+        CheckpointError: the file is missing, unreadable (truncated, corrupt, not a torch file), of
+            another format or version, or lacks keys; the message names the file and the fix.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}; check the path, or start a new run without --resume")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many types for a damaged file
+        raise CheckpointError(
+            f"checkpoint {path} cannot be read ({type(error).__name__}: {error}); the file is truncated, "
+            "corrupt or not a checkpoint of this trainer. Delete it (and --resume from an intact copy) "
+            "or start a new run in another --out-dir"
+        ) from error
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(
+            f"{path} is not a PPO checkpoint of stack.policy (format {found!r}, expected {FORMAT!r}); "
+            "point to the checkpoint.pt that stack.policy.train wrote"
+        )
+    if payload.get("version") != VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format version {payload.get('version')!r}, this code reads version "
+            f"{VERSION}; load it with the version of the code that wrote it, or retrain"
+        )
+    missing = [key for key in KEYS if key not in payload]
+    if missing:
+        raise CheckpointError(
+            f"checkpoint {path} lacks {missing}; it is damaged: retrain or use another copy"
+        )
+    try:
+        config_from_dict(payload["config"])
+    except InvalidConfig as error:
+        raise CheckpointError(f"checkpoint {path}: {error}; retrain with this code") from error
+    return payload
+
+
+def checkpoint_config(payload: dict[str, Any]) -> TrainConfig:
+    """The :class:`TrainConfig` of the run that wrote ``payload``."""
+    return config_from_dict(payload["config"])
+
+
+def check_compatible(payload: dict[str, Any], config: TrainConfig, path: Path) -> None:
+    """Refuse to resume ``config`` from ``payload`` when a field that changes the result differs.
+
+    Raises:
+        CheckpointError: naming each differing field, the checkpoint's value and this run's value.
+    """
+    stored = _flatten(payload["config"])
+    current = _flatten(config_to_dict(config))
+    differing = [
+        f"{key} = {stored.get(key)!r} in the checkpoint, {current.get(key)!r} now"
+        for key in sorted(set(stored) | set(current))
+        if key.split(".")[0] not in RESUMABLE_FIELDS and stored.get(key) != current.get(key)
+    ]
+    if differing:
+        raise CheckpointError(
+            f"checkpoint {path} belongs to another run: {'; '.join(differing)}. Resume with the "
+            "checkpoint's options, or start a new run in another --out-dir"
+        )
+    if int(payload["epoch"]) > config.epochs:
+        raise CheckpointError(
+            f"checkpoint {path} has {payload['epoch']} epochs done, more than --epochs {config.epochs}; "
+            "pass --epochs of at least that many"
+        )
+
+
+def build_actor_critic(payload: dict[str, Any], path: Path) -> ActorCritic:
+    """The checkpoint's :class:`ActorCritic` with its trained weights, in eval mode."""
+    config = checkpoint_config(payload)
+    ac = ActorCritic(tuple(payload["obs_shape"]), int(payload["act_dim"]), config.net, seed=config.seed)
+    load_state(ac, payload["model"], path)
+    return ac.eval()
+
+
+def load_state(module: torch.nn.Module | torch.optim.Optimizer, state: dict[str, Any], path: Path) -> None:
+    """``module.load_state_dict(state)``; a key, size or shape mismatch becomes a :class:`CheckpointError`.
+
+    Load the network before its optimisers: the network's load checks every shape.
+    """
+    try:
+        if isinstance(module, torch.nn.Module):
+            module.load_state_dict(state, strict=True)
+        else:
+            module.load_state_dict(state)
+    except (RuntimeError, ValueError, KeyError) as error:
+        raise CheckpointError(
+            f"checkpoint {path} does not fit this network ({error}); the network options differ from "
+            "the run that wrote it: use the same --net.* options, or retrain"
+        ) from error
+
+
+def rng_state(sampler: torch.Generator) -> dict[str, Any]:
+    """Every random state of the trainer, as values ``weights_only`` loading accepts.
+
+    Python's and torch's global generators, and the generator that samples actions and shuffles
+    minibatches. Numpy's global generator is not used (envs draw from their own ``np_random``).
+    """
+    return {
+        "python": random.getstate(),
+        "torch": torch.get_rng_state(),
+        "sampler": sampler.get_state(),
+    }
+
+
+def restore_rng(state: dict[str, Any], sampler: torch.Generator) -> None:
+    """Inverse of :func:`rng_state`."""
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    torch.set_rng_state(state["torch"])
+    sampler.set_state(state["sampler"])
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested config dict to ``{"ppo.gamma": 0.99, ...}``."""
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+class Policy:
+    """The trained actor as a function: one observation in, the deterministic action out.
+
+    ``policy(obs)`` takes (4, 84, 84) uint8 and returns (3,) float32, the Gaussian's mean clipped to
+    the action box [-1, 1] (what the env would apply). ``policy.batch(obs)`` does (B, 4, 84, 84).
+    """
+
+    def __init__(self, ac: ActorCritic) -> None:
+        self.ac = ac.eval()
+        self.obs_shape = ac.obs_shape
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.batch(np.asarray(obs)[None])[0]
+
+    def batch(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (B, 3) float32 in [-1, 1] for observations (B, 4, 84, 84) uint8."""
+        mean = self.ac.act(torch.from_numpy(np.ascontiguousarray(obs)))
+        return mean.clamp_(-1.0, 1.0).numpy().astype(np.float32)
+
+
+def load_policy(path: Path) -> Policy:
+    """The actor of the checkpoint at ``path`` for inference (see :class:`Policy`).
+
+    Raises:
+        CheckpointError: as :func:`load_checkpoint`, or when the weights do not fit the stored config.
+    """
+    path = Path(path)
+    return Policy(build_actor_critic(load_checkpoint(path), path))

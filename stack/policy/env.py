@@ -1,0 +1,429 @@
+"""The task environment: camera -> perception -> observation; action -> QP IK -> joint set-points -> physics.
+
+``ArmGraspEnv`` (registered as ``stack/ArmGrasp-v0`` when ``stack`` is imported) is the one place
+the task is defined. One step:
+
+1. the action ``a`` in [-1, 1]^3 (clipped; NaN, infinity or a wrong shape are refused) becomes the
+   Cartesian TCP step ``dx = a * max_step_m`` [m, world frame];
+2. the QP IK turns it into a joint step ``dq`` from the measured joints ``q``, keeping the gripper
+   pointing down and the TCP target inside the workspace box;
+3. the arm's servos get the set-point ``q + dq`` and the physics runs for one control period;
+4. the scene camera's frame becomes the (4, 84, 84) uint8 observation.
+
+The episode ends when the TCP comes within ``REACH_DISTANCE`` (1 cm) of the object's centre (the
+grasp then runs inside that step: close, lift, hold), when the TCP leaves the workspace box, or
+when ``max_steps`` steps have run (truncated). Both failures pay the paper's penalty.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from stack.drivers.interface import JointCommand
+from stack.ik_qp import IkConfig, IkSolver, make_backend
+from stack.perception import PROCESSORS, CameraModel, PerceptionConfig, make_processor
+from stack.policy.exceptions import InvalidConfig, PolicyError
+from stack.policy.rewards import REACH_DISTANCE, REWARDS, StepOutcome, make_reward
+from stack.robot.scene import WORKSPACE
+from stack.sim_dart.config import PhysicsConfig, SimConfig
+from stack.sim_dart.driver import SimDriver
+from stack.sim_dart.randomization import add_noise
+from stack.sim_dart.world import FINGER_BODIES
+
+ACTION_DIM = 3
+"""Action: the TCP step along world x, y, z, each in [-1, 1]."""
+CAMERAS = ("scene", "wrist")
+"""Cameras the observation can come from."""
+RENDER_MODES = ("rgb_array",)
+"""``render_mode`` values the environment supports."""
+
+
+class InvalidAction(PolicyError, ValueError):
+    """An action of the wrong shape or with NaN or infinity; the environment's state is unchanged."""
+
+
+class EpisodeError(PolicyError, RuntimeError):
+    """``step`` before ``reset`` or after the episode ended."""
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """The grasp that runs inside the step that reaches the target."""
+
+    close_time: float = 0.6
+    """Longest time the gripper closes before the lift starts [s]; it stops early once both fingers
+    touch the object."""
+    squeeze_time: float = 0.2
+    """Time the closed gripper squeezes after both fingers touch, before lifting [s]."""
+    lift_height: float = 0.10
+    """Height the TCP rises after closing [m]."""
+    lift_time: float = 1.0
+    """Time of the lift [s]; the TCP's target rises linearly over it."""
+    hold_time: float = 1.0
+    """Time the lifted object is held before success is judged [s]."""
+    success_lift: float = 0.05
+    """Least rise of the object's centre for a success [m]; the object must also be held."""
+
+    def __post_init__(self) -> None:
+        for name in ("close_time", "squeeze_time", "lift_height", "lift_time", "hold_time", "success_lift"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
+                raise InvalidConfig(f"GraspConfig.{name} = {getattr(self, name)!r} must be finite and >= 0")
+        if self.success_lift > self.lift_height:
+            raise InvalidConfig(
+                f"GraspConfig.success_lift ({self.success_lift} m) exceeds lift_height "
+                f"({self.lift_height} m), so no grasp could succeed; lower success_lift or raise lift_height"
+            )
+
+
+HOME_TCP = (0.6, 0.0, 0.2)
+"""TCP position at reset [m]: above the workspace box's centre, 0.18 m above a cube's centre, so a
+target right below starts inside the outermost reward tier (dis <= 0.2 m)."""
+
+
+SCENE_DEPTH_RANGE = (1.0, 2.2)
+"""z-depths [m] the depth channel spans (0..255): the scene camera sees the arm and the workspace box
+between about 1.2 and 2.0 m, so a 4 cm cube stands about 8 levels above the table."""
+
+
+def _default_sim() -> SimConfig:
+    # A 20 Hz policy rate: the servos (gain 12/s) cover about 45 % of each set-point step within a period.
+    return SimConfig(physics=PhysicsConfig(control_period=0.05), home_tcp=HOME_TCP)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The task: rewards, observation, action scale, episode limits and the parts' own settings."""
+
+    reward_mode: str = "hierarchical"
+    """Reward mode, a key of ``stack.policy.rewards.REWARDS``: ``hierarchical`` (the paper's tiers paid
+    every step), ``hierarchical_once`` (each tier once per episode), ``sparse`` or ``dense``."""
+    obs_mode: str = "rgbd"
+    """Observation processor (``stack.perception.PROCESSORS``): ``rgbd`` or ``gray4``; replaces
+    ``perception.mode``."""
+    max_steps: int = 50
+    """Steps per episode before it is truncated with the step-limit penalty. The longest straight
+    path from home to a target (about 0.5 m) takes about 25 steps at full speed."""
+    max_step_m: float = 0.04
+    """Cartesian set-point step per unit of action along each axis [m]. The servos cover about 45 % of
+    a set-point step within one control period, so full speed is about 1.8 cm per step (0.36 m/s)."""
+    workspace_tolerance: float = 0.005
+    """Distance the TCP may be outside the workspace box before the episode ends out of bounds [m].
+    The IK keeps the TCP's target inside the box (``IkConfig.workspace``), so with the default IK the
+    TCP leaves it only by tracking overshoot; ``IkConfig(workspace=None)`` lets a policy leave it."""
+    camera: str = "scene"
+    """Camera of the observation: ``scene`` (fixed, sees the whole box and the gripper) or ``wrist``."""
+    render_size: int = 256
+    """Side of the frame ``render()`` returns in ``rgb_array`` mode [px]."""
+    sim: SimConfig = field(default_factory=_default_sim)
+    """The simulator: physics (one control period per step, 0.05 s by default), object placement
+    (``object.margin`` from the box's sides), cameras, randomisation, home pose (``home_tcp``,
+    ``HOME_TCP`` by default, gripper down)."""
+    ik: IkConfig = field(default_factory=IkConfig)
+    """The IK; its ``dt`` is replaced by the control period and its ``max_step`` by the longest action
+    step, ``sqrt(3) * max_step_m``, so it never shortens an action."""
+    perception: PerceptionConfig = field(
+        default_factory=lambda: PerceptionConfig(depth_range=SCENE_DEPTH_RANGE)
+    )
+    """Frames to observations; ``mode`` is replaced by ``obs_mode``."""
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    """The grasp after the target is reached."""
+
+    def __post_init__(self) -> None:
+        if self.reward_mode not in REWARDS:
+            raise InvalidConfig(f"unknown reward_mode {self.reward_mode!r}; choose one of {sorted(REWARDS)}")
+        if self.obs_mode not in PROCESSORS:
+            raise InvalidConfig(f"unknown obs_mode {self.obs_mode!r}; choose one of {sorted(PROCESSORS)}")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise InvalidConfig(f"max_steps must be a positive int, got {self.max_steps!r}")
+        if not (math.isfinite(self.max_step_m) and 0.0 < self.max_step_m <= 0.2):
+            raise InvalidConfig(f"max_step_m must lie in (0, 0.2] m, got {self.max_step_m!r}")
+        if not (math.isfinite(self.workspace_tolerance) and self.workspace_tolerance >= 0.0):
+            raise InvalidConfig(f"workspace_tolerance must be >= 0 [m], got {self.workspace_tolerance!r}")
+        if self.camera not in CAMERAS:
+            raise InvalidConfig(f"unknown camera {self.camera!r}; choose one of {list(CAMERAS)}")
+        if not (isinstance(self.render_size, int) and self.render_size >= 1):
+            raise InvalidConfig(f"render_size must be a positive int [px], got {self.render_size!r}")
+
+    @property
+    def control_period(self) -> float:
+        """Simulated time of one step [s]."""
+        return self.sim.physics.steps_per_control * self.sim.physics.time_step
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrame:
+    """One rendered frame with the camera model that images it."""
+
+    rgb: NDArray[np.uint8]
+    """Colour (H, W, 3) uint8, top row first."""
+    depth: NDArray[np.float32]
+    """z-depth (H, W) float32 [m]; the camera's far clip where nothing is seen."""
+    camera: CameraModel
+    """Pinhole model (OpenCV axes) of this frame, pose included, for ``stack.perception``."""
+
+
+@dataclass(frozen=True)
+class GraspResult:
+    """What the grasp after a reach achieved."""
+
+    lift: float
+    """Rise of the object's centre from before the grasp to the end of the hold [m]."""
+    held: bool
+    """Whether both fingers hold the object and nothing under it touches it, at the end of the hold."""
+    success: bool
+    """``lift >= success_lift and held``."""
+
+
+def check_action(action: object) -> NDArray[np.float64]:
+    """``action`` as a finite (3,) float array clipped to [-1, 1].
+
+    Raises:
+        InvalidAction: for something that is not 3 finite numbers.
+    """
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise InvalidAction(
+            f"the action must be {ACTION_DIM} numbers (TCP step along x, y, z in [-1, 1]), got {action!r}"
+        ) from error
+    if a.shape != (ACTION_DIM,):
+        raise InvalidAction(
+            f"the action must have shape ({ACTION_DIM},) (TCP step along x, y, z in [-1, 1]), got shape "
+            f"{a.shape}; a vector env's single env takes one row of the batch"
+        )
+    if not np.all(np.isfinite(a)):
+        raise InvalidAction(f"the action {a.tolist()} holds NaN or infinity; pass finite values in [-1, 1]")
+    return np.clip(a, -1.0, 1.0)
+
+
+def perception_camera(camera: Any) -> CameraModel:
+    """The simulator's pinhole model (``stack.sim_dart.camera.CameraModel``) as perception's."""
+    return CameraModel(
+        camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, camera.world_from_camera
+    )
+
+
+class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
+    """Reach the cube from pixels, then grasp it: the paper's task on the DART arm.
+
+    Args:
+        config: the task; the keyword arguments below replace its fields.
+        reward_mode: replaces ``config.reward_mode``.
+        obs_mode: replaces ``config.obs_mode``.
+        render_mode: None or ``rgb_array`` (``render()`` returns the scene camera at ``render_size``).
+
+    Spaces: observations (4, 84, 84) uint8 (``rgbd``: R, G, B, depth; ``gray4``: four gray frames,
+    oldest first); actions Box(-1, 1, (3,)) float32.
+
+    ``info`` after reset and every step: ``dis`` (TCP-to-object distance [m]), ``is_success`` (the
+    grasp lifted the object by ``success_lift`` and holds it), ``steps`` (steps used this episode),
+    ``outcome`` (``running``, ``reached``, ``out_of_bounds`` or ``step_limit``), ``tcp_position``
+    ((3,) [m], the arm's forward kinematics of its measured joints, as a real arm reports it).
+    ``dis`` and ``tcp_position`` are those the reward was computed from: on the reaching step,
+    before the grasp. Reaching (the grasp then runs within the step) and leaving the box end the
+    episode (``terminated``); the step limit truncates it; both failures pay the penalty.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 20}  # noqa: RUF012 (gymnasium's type)
+
+    def __init__(
+        self,
+        config: EnvConfig | None = None,
+        *,
+        reward_mode: str | None = None,
+        obs_mode: str | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        config = config if config is not None else EnvConfig()
+        if reward_mode is not None:
+            config = dataclasses.replace(config, reward_mode=reward_mode)
+        if obs_mode is not None:
+            config = dataclasses.replace(config, obs_mode=obs_mode)
+        self.config = config
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise InvalidConfig(
+                f"unknown render_mode {render_mode!r}; choose None or one of {list(RENDER_MODES)}"
+            )
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.control_period)}
+        self.reward = make_reward(self.config.reward_mode)
+        self.processor = make_processor(
+            dataclasses.replace(self.config.perception, mode=self.config.obs_mode)
+        )
+        self.observation_space = gym.spaces.Box(0, 255, self.processor.observation_shape, np.uint8)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self.ik = IkSolver(
+            dataclasses.replace(
+                self.config.ik,
+                dt=self.config.control_period,
+                max_step=math.sqrt(3.0) * self.config.max_step_m,
+            )
+        )
+        self.sim = SimDriver(config=self.config.sim)
+        self._frame_rng = np.random.default_rng(0)
+        self.episode_seed = 0
+        self._steps = 0
+        self._done = True
+        self._started = False
+
+    # Episode ----------------------------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.uint8], dict[str, Any]]:
+        """Arm home with the gripper down and open, the object placed from the episode's seed.
+
+        The episode's seed is drawn from the env's generator, which ``seed`` re-seeds; the same
+        seed gives the same episode, step for step.
+        """
+        super().reset(seed=seed)
+        if not self.sim.connected:
+            self.sim.connect()
+            self.sim.activate()
+        self.episode_seed = int(self.np_random.integers(2**31))
+        placement_seed, frame_seed = np.random.SeedSequence(self.episode_seed).spawn(2)
+        self.sim.reset(int(placement_seed.generate_state(1)[0]))
+        self._frame_rng = np.random.default_rng(frame_seed)
+        # A warm-started QP solver carries the last episode into this one (at 1e-14 rad); a fresh
+        # one makes the episode a function of its seed alone.
+        self.ik.backend = make_backend(self.ik.config.backend, self.ik.config)
+        self.reward.reset()
+        self._steps = 0
+        self._done = False
+        self._started = True
+        rgb, depth = self.sim.render(self.config.camera)
+        tcp = self.sim.tcp_pose()[:3, 3].copy()
+        dis = math.dist(tcp.tolist(), self.sim.object_pose()[:3, 3].tolist())
+        return self.processor.reset(rgb, depth), self._info(StepOutcome.RUNNING, tcp, dis)
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.uint8], float, bool, bool, dict[str, Any]]:
+        """Move the TCP by ``action * max_step_m`` for one control period, and grasp on reaching.
+
+        Raises:
+            InvalidAction: for an action of the wrong shape or with NaN or infinity (nothing moves).
+            EpisodeError: before ``reset`` or after the episode ended.
+        """
+        a = check_action(action)
+        if self._done:
+            when = "after the episode ended" if self._started else "before reset()"
+            raise EpisodeError(f"step() {when}; call reset() first")
+        q = self.sim.read_state().positions
+        result = self.ik.solve(q, a * self.config.max_step_m)
+        self.sim.send(JointCommand(q + result.dq, 1.0))
+        self.sim.step()
+        self._steps += 1
+
+        tcp = self.sim.tcp_pose()[:3, 3].copy()
+        dis = math.dist(tcp.tolist(), self.sim.object_pose()[:3, 3].tolist())
+        if dis <= REACH_DISTANCE:
+            outcome = StepOutcome.REACHED
+        elif not WORKSPACE.contains(tcp, self.config.workspace_tolerance):
+            outcome = StepOutcome.OUT_OF_BOUNDS
+        elif self._steps >= self.config.max_steps:
+            outcome = StepOutcome.STEP_LIMIT
+        else:
+            outcome = StepOutcome.RUNNING
+        reward = self.reward(dis, outcome)
+        info = self._info(outcome, tcp, dis)
+        if outcome is StepOutcome.REACHED:
+            info["is_success"] = self.grasp().success
+        terminated = outcome in (StepOutcome.REACHED, StepOutcome.OUT_OF_BOUNDS)
+        truncated = outcome is StepOutcome.STEP_LIMIT
+        self._done = terminated or truncated
+        rgb, depth = self.sim.render(self.config.camera)
+        return self.processor.step(rgb, depth), float(reward), terminated, truncated, info
+
+    def _info(self, outcome: StepOutcome, tcp: NDArray[np.float64], dis: float) -> dict[str, Any]:
+        return {
+            "dis": dis,
+            "is_success": False,
+            "steps": self._steps,
+            "outcome": outcome.value,
+            "tcp_position": tcp,
+        }
+
+    # Grasp ------------------------------------------------------------------------------------------
+
+    def grasp(self) -> GraspResult:
+        """Close the gripper, lift the TCP by ``lift_height``, hold, and judge the grasp.
+
+        Runs the physics for up to ``close_time + squeeze_time + lift_time + hold_time`` [s] of
+        simulated time, one control period at a time, the arm driven through the same IK.
+        """
+        g = self.config.grasp
+        period = self.config.control_period
+        sim = self.sim
+        start_height = float(sim.object_pose()[2, 3])
+        q = sim.read_state().positions
+        sim.send(JointCommand(q, 0.0))
+        for _ in range(math.ceil(g.close_time / period)):
+            sim.step()
+            if self._fingers_touch():
+                break
+        for _ in range(math.ceil(g.squeeze_time / period)):
+            sim.step()
+        start = sim.tcp_pose()[:3, 3].copy()
+        lift_steps = max(1, math.ceil(g.lift_time / period))
+        for k in range(1, lift_steps + 1):
+            goal = start + np.array([0.0, 0.0, g.lift_height * k / lift_steps])
+            q = sim.read_state().positions
+            sim.send(JointCommand(q + self.ik.solve_to_target(q, goal).dq, 0.0))
+            sim.step()
+        for _ in range(math.ceil(g.hold_time / period)):
+            sim.step()
+        lift = float(sim.object_pose()[2, 3]) - start_height
+        held = sim.is_held()
+        return GraspResult(lift=lift, held=held, success=held and lift >= g.success_lift)
+
+    def _fingers_touch(self) -> bool:
+        touching = {
+            c.body_a if c.body_b == "object" else c.body_b
+            for c in self.sim.contacts()
+            if c.involves("object")
+        }
+        return all(finger in touching for finger in FINGER_BODIES)
+
+    # Cameras ----------------------------------------------------------------------------------------
+
+    def render_camera(self, camera: str = "scene", size: int | None = None) -> CameraFrame:
+        """A frame of ``camera`` (``scene`` or ``wrist``), ``size`` x ``size`` px (default: its own size).
+
+        For pixel-based baselines and evaluation: the frame carries the camera model a localiser
+        needs, and nothing of the simulator's state. Image noise, when randomisation turns it on,
+        comes from the episode's seed.
+
+        Raises:
+            InvalidConfig: for an unknown camera or a non-positive size.
+            EpisodeError: before the first ``reset``.
+        """
+        if camera not in CAMERAS:
+            raise InvalidConfig(f"unknown camera {camera!r}; choose one of {list(CAMERAS)}")
+        if size is not None and not (isinstance(size, int) and size >= 1):
+            raise InvalidConfig(f"size must be a positive int [px] or None, got {size!r}")
+        if not self.sim.connected:
+            raise EpisodeError("render_camera() before reset(); call reset() first")
+        model = self.sim.camera(camera)
+        if size is not None:
+            model = model.scaled(size, size)
+        rgb, depth = self.sim.renderer.render(model)
+        rgb, depth = add_noise(rgb, depth, self.config.sim.randomization, self._frame_rng)
+        return CameraFrame(rgb, depth, perception_camera(model))
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """In ``rgb_array`` mode the scene camera's colour frame (render_size, render_size, 3) uint8."""
+        if self.render_mode is None:
+            return None
+        return self.render_camera("scene", self.config.render_size).rgb
+
+    def close(self) -> None:
+        """Release the simulator and its GL context."""
+        self.sim.disconnect()

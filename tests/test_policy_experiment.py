@@ -1,0 +1,182 @@
+import csv
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from stack.policy.checkpoint import load_checkpoint, load_policy
+from stack.policy.exceptions import PolicyError
+from stack.policy.experiment import ExperimentConfig, RunSpec, main, plan_runs
+from stack.policy.train import parse_args
+
+TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
+ENV = "point_env:PointTarget-v0"
+
+
+@pytest.fixture
+def point_env_path(monkeypatch):
+    """Training runs are processes: they find the point env through PYTHONPATH."""
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(TESTS), str(ROOT)]))
+
+
+def _args(
+    tmp_path: Path,
+    *extra: str,
+    env: str = ENV,
+    modes: tuple[str, ...] = ("hierarchical", "sparse"),
+    seeds=("0", "1"),
+) -> list[str]:
+    return [
+        "--env-id",
+        env,
+        "--reward-modes",
+        *modes,
+        "--seeds",
+        *seeds,
+        "--steps-per-epoch",
+        "64",
+        "--jobs",
+        "2",
+        "--torch-threads",
+        "1",
+        "--eval-trials",
+        "10",
+        "--no-baselines",
+        "--no-tensorboard",
+        "--no-progress",
+        "--poll-s",
+        "0.2",
+        "--out-dir",
+        str(tmp_path / "runs"),
+        "--report-dir",
+        str(tmp_path / "results"),
+        *extra,
+    ]
+
+
+def _rows(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "progress.csv", newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def test_train_command_is_the_trainers_cli_for_the_run(tmp_path):
+    config = ExperimentConfig(
+        reward_modes=("sparse",),
+        seeds=(4,),
+        epochs=3,
+        steps_per_epoch=128,
+        num_envs=2,
+        env_id=ENV,
+        obs_mode="gray4",
+        out_dir=tmp_path,
+        torch_threads=1,
+        tensorboard=False,
+    )
+    (spec,) = plan_runs(config)
+    assert spec == RunSpec("sparse", 4, tmp_path / "sparse-seed4")
+    for resume in (False, True):
+        train = parse_args(spec.train_command(config, resume)[3:])
+        assert (train.reward_mode, train.seed, train.epochs, train.steps_per_epoch) == ("sparse", 4, 3, 128)
+        assert (train.num_envs, train.env_id, train.obs_mode, train.out_dir) == (
+            2,
+            ENV,
+            "gray4",
+            spec.run_dir,
+        )
+        assert (train.resume, train.progress, train.tensorboard, train.torch_threads) == (
+            resume,
+            False,
+            False,
+            1,
+        )
+        assert train.preset == "paper" and train.ppo.train_pi_iters == 80
+
+
+def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path):
+    shipped = tmp_path / "shipped" / "policy.pt"
+    assert main(_args(tmp_path, "--epochs", "1", "--ship", "--ship-path", str(shipped))) == 0
+    runs = sorted((tmp_path / "runs").iterdir())
+    assert [r.name for r in runs] == [
+        "hierarchical-seed0",
+        "hierarchical-seed1",
+        "sparse-seed0",
+        "sparse-seed1",
+    ]
+    for run in runs:
+        assert len(_rows(run)) == 1
+        assert json.loads((run / "eval.json").read_text())["evaluation"]["trials"] == 10
+
+    results = tmp_path / "results"
+    report = (results / "README.md").read_text()
+    for mode in ("hierarchical", "sparse"):
+        assert f"| {mode} (2 seeds) " in report
+        for seed in (0, 1):
+            assert f"| {mode:<12} | {seed}    |" in report
+    assert "| paper: improved PPO" in report and "9/10" in report
+    assert "![reward curves](reward_curves.png)" in report
+    assert (results / "reward_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((results / "summary.json").read_text())
+    assert set(summary["modes"]) == {"hierarchical", "sparse"}
+    best = summary["best"]
+    best_cell = next(r for r in summary["runs"] if r["run_dir"] == best["run_dir"])["table"]["10"]
+    assert best_cell["successes"] == max(r["table"]["10"]["successes"] for r in summary["runs"])
+    assert summary["confirmation"]["seed"] == 1
+    for mode, data in summary["modes"].items():
+        per_seed = [r["table"]["10"]["successes"] for r in summary["runs"] if r["reward_mode"] == mode]
+        assert data["successes"]["10"] == per_seed
+
+    assert load_policy(shipped) is not None
+    assert (
+        load_checkpoint(shipped)["model"].keys()
+        == load_checkpoint(Path(best["run_dir"]) / "checkpoint.pt")["model"].keys()
+    )
+    provenance = json.loads(shipped.with_suffix(".json").read_text())
+    assert provenance["source"] == str(Path(best["run_dir"]) / "checkpoint.pt")
+
+    # More epochs for one mode: its runs continue from their checkpoints (--resume); the others stay.
+    first_rows = {run.name: _rows(run)[0] for run in runs}
+    hierarchical = [run for run in runs if run.name.startswith("hierarchical")]
+    assert main(_args(tmp_path, "--epochs", "2", modes=("hierarchical",))) == 0
+    for run in runs:
+        rows = _rows(run)
+        assert rows[0] == first_rows[run.name]
+        assert (
+            len(rows) == load_checkpoint(run / "checkpoint.pt")["epoch"] == (2 if run in hierarchical else 1)
+        )
+    assert "| sparse" not in (results / "README.md").read_text()
+
+    # Nothing left to do: no run trains again and every test comes from its cache.
+    stamps = {
+        p: p.stat().st_mtime_ns for run in hierarchical for p in (run / "checkpoint.pt", run / "eval.json")
+    }
+    assert main(_args(tmp_path, "--epochs", "2", modes=("hierarchical",))) == 0
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+def test_a_failed_run_names_its_log_and_stops_before_the_report(tmp_path, point_env_path, capsys):
+    args = _args(
+        tmp_path, "--epochs", "1", env="point_env:NoSuchEnv-v0", modes=("hierarchical",), seeds=("0",)
+    )
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "training failed: hierarchical seed 0 exited with" in err
+    assert str(tmp_path / "runs" / "hierarchical-seed0" / "train.log") in err
+    assert "NoSuchEnv" in err
+    assert not (tmp_path / "results" / "README.md").exists()
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"seeds": (0, 0)}, "no repeats"),
+        ({"reward_modes": ()}, "reward_modes"),
+        ({"eval_seed": 1, "confirm_seed": 1}, "other episodes"),
+        ({"jobs": 0}, "jobs"),
+        ({"epochs": 0}, "epochs"),
+    ],
+)
+def test_invalid_experiments_are_refused(options, message):
+    with pytest.raises(PolicyError, match=message):
+        ExperimentConfig(**options)

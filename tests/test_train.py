@@ -1,0 +1,296 @@
+import csv
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import get_args
+
+import numpy as np
+import point_env
+import pytest
+import torch
+
+from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint
+from stack.policy.config import PRESETS, PPOConfig, PresetName, TrainConfig
+from stack.policy.exceptions import CheckpointError, InvalidConfig, PolicyError
+from stack.policy.networks import OBS_SHAPE
+from stack.policy.train import LOG_FIELDS, TIME_FIELDS, main, parse_args, train
+
+TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
+ENV = "point_env:PointTarget-v0"
+KILLABLE = "point_env:PointTargetKilled-v0"
+
+
+def _config(out: Path, **kwargs) -> TrainConfig:
+    base = TrainConfig(
+        env_id=ENV,
+        reward_mode="dense",
+        epochs=1,
+        steps_per_epoch=64,
+        out_dir=out,
+        progress=False,
+        tensorboard=False,
+        ppo=PPOConfig(train_pi_iters=5, train_v_iters=5),
+    )
+    return dataclasses.replace(base, **kwargs)
+
+
+def _cli(*args: str, env: dict[str, str] | None = None, timeout: float = 240) -> subprocess.CompletedProcess:
+    environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)]), **(env or {})}
+    return subprocess.run(
+        [sys.executable, "-m", "stack.policy.train", *args],
+        cwd=ROOT,
+        env=environ,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """A finished one-epoch run; tests copy its checkpoint before damaging it."""
+    out = tmp_path_factory.mktemp("trained")
+    train(_config(out))
+    return out
+
+
+def test_paper_preset_is_the_papers_schedule():
+    config = PRESETS["paper"]
+    assert (config.epochs, config.steps_per_epoch) == (50, 4000)
+    assert dataclasses.asdict(config.ppo) == {
+        "gamma": 0.99,
+        "lam": 0.97,
+        "clip_ratio": 0.2,
+        "target_kl": 0.01,
+        "pi_lr": 1e-3,
+        "vf_lr": 1e-3,
+        "train_pi_iters": 80,
+        "train_v_iters": 80,
+        "minibatch_size": None,
+    }
+    assert not config.net.shared_trunk
+    assert config == TrainConfig()
+    assert set(PRESETS) == set(get_args(PresetName))
+
+
+def test_cli_options_and_presets_parse():
+    config = parse_args(
+        ["--preset", "minibatch", "--seed", "3", "--num-envs", "2", "--reward-mode", "sparse"]
+    )
+    assert config.preset == "minibatch"
+    assert config.ppo == PRESETS["minibatch"].ppo
+    assert (config.seed, config.num_envs, config.reward_mode) == (3, 2, "sparse")
+    config = parse_args(["--ppo.target-kl", "0.02", "--net.shared-trunk", "--obs-mode", "gray4"])
+    assert config.preset == "paper"
+    assert (config.ppo.target_kl, config.ppo.train_pi_iters, config.net.shared_trunk) == (0.02, 80, True)
+    assert config.obs_mode == "gray4"
+
+
+def test_help_explains_the_options():
+    result = _cli("--help", timeout=60)
+    assert result.returncode == 0
+    for option in (
+        "--reward-mode",
+        "--obs-mode",
+        "--seed",
+        "--epochs",
+        "--steps-per-epoch",
+        "--num-envs",
+        "--out-dir",
+        "--preset",
+        "--resume",
+        "--ppo.target-kl",
+        "--net.shared-trunk",
+    ):
+        assert option in result.stdout, option
+
+
+def test_inconsistent_options_are_refused():
+    with pytest.raises(InvalidConfig, match="multiple of num_envs"):
+        TrainConfig(steps_per_epoch=4001, num_envs=2)
+    with pytest.raises(InvalidConfig, match="unknown preset"):
+        parse_args(["--preset", "fast"])
+
+
+def test_a_short_cli_run_writes_checkpoint_log_tensorboard_and_plot(tmp_path):
+    out = tmp_path / "run"
+    result = _cli(
+        "--env-id", ENV, "--reward-mode", "dense", "--epochs", "2", "--steps-per-epoch", "160",
+        "--out-dir", str(out), "--ppo.train-pi-iters", "10", "--ppo.train-v-iters", "10",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "trained 2 epochs" in result.stdout
+    assert "ret=" in result.stderr and "success=" in result.stderr and "sps=" in result.stderr
+
+    with open(out / "progress.csv") as file:
+        rows = list(csv.DictReader(file))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert list(rows[0]) == list(LOG_FIELDS)
+    assert int(rows[1]["env_steps"]) == 320
+    assert int(rows[0]["episodes"]) > 0
+    assert 0.0 <= float(rows[0]["success_rate"]) <= 1.0
+
+    events = list((out / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+    assert (out / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    payload = load_checkpoint(out / "checkpoint.pt")
+    assert payload["epoch"] == 2
+    assert len(payload["log_rows"]) == 2
+
+
+def _comparable(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in row.items() if k not in TIME_FIELDS} for row in rows]
+
+
+def test_resume_after_a_kill_gives_the_same_result_as_an_unbroken_run(tmp_path):
+    steps = 128
+    options = [
+        "--env-id", KILLABLE, "--reward-mode", "dense", "--epochs", "3", "--steps-per-epoch", str(steps),
+        "--ppo.train-pi-iters", "10", "--ppo.train-v-iters", "10", "--no-progress", "--no-tensorboard",
+        "--seed", "5",
+    ]  # fmt: skip
+    broken = tmp_path / "broken"
+    # The env kills the whole training process with SIGKILL in the middle of the third epoch.
+    killed = _cli(
+        *options, "--out-dir", str(broken), env={point_env.KILL_ENV_VAR: str(2 * steps + steps // 2)}
+    )
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert load_checkpoint(broken / "checkpoint.pt")["epoch"] == 2
+    assert not list(broken.glob(".*tmp*"))
+
+    resumed = _cli(*options, "--out-dir", str(broken), "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+
+    unbroken = tmp_path / "unbroken"
+    train(parse_args([*options, "--out-dir", str(unbroken)]))
+
+    a = load_checkpoint(broken / "checkpoint.pt")
+    b = load_checkpoint(unbroken / "checkpoint.pt")
+    assert a["epoch"] == b["epoch"] == 3
+    for key, value in b["model"].items():
+        assert torch.equal(a["model"][key], value), key
+    for name in ("pi_optimizer", "v_optimizer"):
+        for index, state in b[name]["state"].items():
+            assert torch.equal(a[name]["state"][index]["exp_avg_sq"], state["exp_avg_sq"])
+    assert torch.equal(a["rng"]["sampler"], b["rng"]["sampler"])
+    assert _comparable(a["log_rows"]) == _comparable(b["log_rows"])
+    with open(broken / "progress.csv") as file:
+        assert [int(r["epoch"]) for r in csv.DictReader(file)] == [1, 2, 3]
+
+
+def test_resume_continues_to_more_epochs_in_process(tmp_path):
+    first = train(_config(tmp_path, epochs=1))
+    more = train(_config(tmp_path, epochs=2, resume=True))
+    assert [r["epoch"] for r in more.rows] == [1, 2]
+    assert _comparable(more.rows[:1]) == _comparable(first.rows)
+
+
+def test_vector_envs_train_reproducibly(tmp_path):
+    results = [train(_config(tmp_path / str(i), num_envs=2, steps_per_epoch=100)) for i in range(2)]
+    assert results[0].rows[0]["episodes"] > 0
+    assert _comparable(results[0].rows) == _comparable(results[1].rows)
+    for p, q in zip(results[0].ac.parameters(), results[1].ac.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_a_mismatched_resume_is_refused_naming_the_fields(trained, tmp_path, capsys):
+    with pytest.raises(CheckpointError, match=r"seed = 0 in the checkpoint, 1 now"):
+        train(_config(trained, resume=True, seed=1, epochs=2))
+    with pytest.raises(CheckpointError, match=r"net.channels"):
+        train(
+            _config(
+                trained, resume=True, epochs=2, net=dataclasses.replace(TrainConfig().net, channels=(4, 8, 8))
+            )
+        )
+    status = main(["--env-id", ENV, "--out-dir", str(trained), "--resume", "--seed", "2", "--no-progress"])
+    assert status == 2
+    assert "belongs to another run" in capsys.readouterr().err
+
+
+def test_starting_over_an_existing_run_or_resuming_nothing_is_refused(trained, tmp_path):
+    with pytest.raises(PolicyError, match="--resume"):
+        train(_config(trained))
+    with pytest.raises(CheckpointError, match="no checkpoint at"):
+        train(_config(tmp_path / "empty", resume=True))
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2]), "cannot be read"),
+        (lambda p: p.write_bytes(b"not a checkpoint at all"), "cannot be read"),
+        (lambda p: torch.save({"format": "something else"}, p), "not a PPO checkpoint"),
+        (lambda p: torch.save({**torch.load(p), "version": 99}, p), "format version 99"),
+        (lambda p: torch.save({k: v for k, v in torch.load(p).items() if k != "model"}, p), "lacks"),
+    ],
+)
+def test_a_corrupt_checkpoint_is_refused_with_the_file_and_the_fix(trained, tmp_path, damage, message):
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes((trained / "checkpoint.pt").read_bytes())
+    damage(path)
+    with pytest.raises(CheckpointError, match=message) as error:
+        load_checkpoint(path)
+    assert str(path) in str(error.value)
+    with pytest.raises(CheckpointError):
+        load_policy(path)
+
+
+def test_weights_that_do_not_fit_the_stored_network_are_refused(trained, tmp_path):
+    payload = load_checkpoint(trained / "checkpoint.pt")
+    payload["config"]["net"]["channels"] = [16, 16, 16]
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, payload)
+    with pytest.raises(CheckpointError, match="does not fit this network"):
+        load_policy(path)
+
+
+def test_save_refuses_an_incomplete_payload(tmp_path):
+    with pytest.raises(CheckpointError, match="lacks"):
+        save_checkpoint(tmp_path / "c.pt", {"format": "stack.policy.ppo"})
+    assert not (tmp_path / "c.pt").exists()
+
+
+def test_load_policy_gives_the_deterministic_clipped_mean(trained):
+    policy = load_policy(trained / "checkpoint.pt")
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, size=(5, *OBS_SHAPE), dtype=np.uint8)
+    action = policy(obs[0])
+    assert action.shape == (3,) and action.dtype == np.float32
+    assert np.all(np.abs(action) <= 1.0)
+    np.testing.assert_array_equal(policy(obs[0]), action)
+    mean = policy.ac.act(torch.from_numpy(obs)).clamp(-1, 1).numpy()
+    np.testing.assert_allclose(policy.batch(obs), mean, rtol=1e-6, atol=1e-7)
+
+
+def test_an_env_with_other_spaces_is_refused(tmp_path):
+    with pytest.raises(PolicyError, match=r"Box\(-1, 1, \(3,\)\) actions"):
+        train(
+            _config(tmp_path, env_id="CartPole-v1"),
+            make_env=lambda: __import__("gymnasium").make("CartPole-v1"),
+        )
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"net": dataclasses.replace(TrainConfig().net, shared_trunk=True)},
+        {"preset": "minibatch", "ppo": dataclasses.replace(PRESETS["minibatch"].ppo, minibatch_size=32)},
+    ],
+    ids=["shared-trunk", "minibatch"],
+)
+def test_other_options_train_and_load(tmp_path, changes):
+    result = train(_config(tmp_path, steps_per_epoch=128, **changes))
+    row = result.rows[0]
+    if "preset" in changes:
+        # 10 passes of 4 minibatches each; the policy's may stop early on KL.
+        assert row["v_steps"] == 40
+        assert 1 <= row["pi_steps"] <= 40
+        assert row["pi_steps"] == 40 or row["stopped_early"]
+    policy = load_policy(tmp_path / "checkpoint.pt")
+    assert policy.ac.cfg == result.ac.cfg
+    assert policy(np.zeros(OBS_SHAPE, np.uint8)).shape == (3,)
