@@ -8,7 +8,7 @@ setup:
 	@scripts/setup.sh dev
 
 demo: setup
-	$(PY) -m stack.demo
+	$(PY) -m stack.policy.launch --episodes 10
 
 lint: setup
 	$(PY) -m ruff check stack bench tests

@@ -24,7 +24,7 @@ def test_help_explains_the_options() -> None:
 
 def test_local_run_grasps_and_writes_the_camera_frames(tmp_path: Path, capsys) -> None:
     png = tmp_path / "frames.png"
-    assert run.main(["--seed", "2", "--size", "64", "--png", str(png)]) == 0
+    assert run.main(["--local", "--seed", "2", "--size", "64", "--png", str(png)]) == 0
     out = capsys.readouterr().out
     assert "grasp succeeded" in out and "hold" in out
     frames = np.asarray(Image.open(png))
@@ -35,5 +35,5 @@ def test_local_run_grasps_and_writes_the_camera_frames(tmp_path: Path, capsys) -
 
 def test_wrist_camera_and_randomisation_run_too(tmp_path: Path) -> None:
     png = tmp_path / "wrist.png"
-    assert run.main(["--seed", "3", "--camera", "wrist", "--randomize", "--png", str(png)]) == 0
+    assert run.main(["--local", "--seed", "3", "--camera", "wrist", "--randomize", "--png", str(png)]) == 0
     assert Image.open(png).size == (5 * 84, 84)

@@ -322,16 +322,7 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         self.sim.step()
         self._steps += 1
 
-        tcp = self.sim.tcp_pose()[:3, 3].copy()
-        dis = math.dist(tcp.tolist(), self.sim.object_pose()[:3, 3].tolist())
-        if dis <= REACH_DISTANCE:
-            outcome = StepOutcome.REACHED
-        elif not WORKSPACE.contains(tcp, self.config.workspace_tolerance):
-            outcome = StepOutcome.OUT_OF_BOUNDS
-        elif self._steps >= self.config.max_steps:
-            outcome = StepOutcome.STEP_LIMIT
-        else:
-            outcome = StepOutcome.RUNNING
+        outcome, tcp, dis = self.judge(self._steps)
         reward = self.reward(dis, outcome)
         info = self._info(outcome, tcp, dis)
         if outcome is StepOutcome.REACHED:
@@ -341,6 +332,23 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         self._done = terminated or truncated
         rgb, depth = self.sim.render(self.config.camera)
         return self.processor.step(rgb, depth), float(reward), terminated, truncated, info
+
+    def judge(self, steps: int) -> tuple[StepOutcome, NDArray[np.float64], float]:
+        """How the episode stands after ``steps`` control steps: the outcome, TCP position [m], dis [m].
+
+        The single definition of the task's end: the bus's sim node judges its steps with it too.
+        """
+        tcp = self.sim.tcp_pose()[:3, 3].copy()
+        dis = math.dist(tcp.tolist(), self.sim.object_pose()[:3, 3].tolist())
+        if dis <= REACH_DISTANCE:
+            outcome = StepOutcome.REACHED
+        elif not WORKSPACE.contains(tcp, self.config.workspace_tolerance):
+            outcome = StepOutcome.OUT_OF_BOUNDS
+        elif steps >= self.config.max_steps:
+            outcome = StepOutcome.STEP_LIMIT
+        else:
+            outcome = StepOutcome.RUNNING
+        return outcome, tcp, dis
 
     def _info(self, outcome: StepOutcome, tcp: NDArray[np.float64], dis: float) -> dict[str, Any]:
         return {

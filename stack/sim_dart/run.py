@@ -1,7 +1,9 @@
-"""``python -m stack.sim_dart.run``: run the simulator.
+"""``python -m stack.sim_dart.run``: the simulator as the bus node that owns the arm.
 
-Local mode (until the bus node wraps it): one episode from ``--seed``, a scripted reach and grasp,
-a printout of each phase, and a PNG of the camera at the end of each phase, side by side.
+By default it runs the grasp task of ``stack/ArmGrasp-v0`` behind the arm node: it publishes joint
+states and camera images, executes joint commands, and serves reset (with a seed) and status.
+``--local`` runs one seeded episode without the bus instead: a scripted reach and grasp, a
+printout of each phase, and a PNG of the camera at the end of each phase, side by side.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stack.bus.arm_node import add_arm_arguments, serve_arm
 from stack.sim_dart.config import (
     OBJECT_PRESETS,
     RandomizationConfig,
@@ -26,10 +29,13 @@ from stack.sim_dart.scripted import PhaseRecord, scripted_grasp
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m stack.sim_dart.run",
-        description="Run the DART simulator locally: a scripted reach and grasp of the target from one "
-        "seeded episode, printing each phase and writing the camera's frames to a PNG.",
+        description="The DART simulator as the bus's arm node (the grasp task's episodes, reset by "
+        "seed over the bus), or with --local a scripted reach and grasp of one seeded episode, "
+        "printing each phase and writing the camera's frames to a PNG.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    parser.add_argument("--local", action="store_true", help="no bus: one scripted grasp, then exit")
+    add_arm_arguments(parser)
     parser.add_argument(
         "--seed", type=int, default=0, help="episode seed: object placement and randomisation"
     )
@@ -49,8 +55,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def serve(args: argparse.Namespace) -> int:
+    """The arm node over the grasp task's simulator, until killed or ``--duration``."""
+    from stack.policy.task import GraspTask  # the task joins sim, IK and perception: above this package
+
+    task = GraspTask()
+    serve_arm(task.driver, args, task=task)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if not args.local:
+        return serve(args)
     config = SimConfig(
         object=OBJECT_PRESETS[args.object],
         scene_camera=SceneCameraConfig(width=args.size, height=args.size),

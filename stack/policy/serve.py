@@ -1,0 +1,78 @@
+"""``python -m stack.policy.serve``: the trained policy as a bus node.
+
+Camera images (and depth) in, through the same perception the policy was trained on; the TCP
+move (dx, dy, dz) [m] out, scaled as the environment scales actions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stack.bus.messages import CameraImage
+from stack.bus.node import configure_logging
+from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
+from stack.bus.session import add_bus_arguments, bus_config_from_args
+from stack.perception import make_processor
+from stack.policy.checkpoint import load_policy
+from stack.policy.env import EnvConfig
+from stack.policy.evaluate import SHIPPED_CHECKPOINT, load_for_eval
+
+
+class CheckpointPolicy:
+    """A trained actor behind the policy node: frames -> observation -> mean action -> TCP move."""
+
+    def __init__(self, checkpoint: Path, env: EnvConfig | None = None) -> None:
+        _, train_config = load_for_eval(checkpoint)
+        self.env = env if env is not None else EnvConfig()
+        self.actor = load_policy(checkpoint)
+        self.processor = make_processor(dataclasses.replace(self.env.perception, mode=train_config.obs_mode))
+        self.needs_depth = train_config.obs_mode == "rgbd"
+        self._started = False
+
+    def reset(self) -> None:
+        """A new episode: the next frame restarts the frame stack."""
+        self._started = False
+
+    def __call__(self, image: CameraImage, depth: CameraImage | None) -> NDArray[np.float64]:
+        rgb = image.data
+        depth_m = depth.data if depth is not None else None
+        if self._started:
+            obs = self.processor.step(rgb, depth_m)
+        else:
+            obs = self.processor.reset(rgb, depth_m)
+            self._started = True
+        return np.asarray(self.actor(obs), dtype=np.float64) * self.env.max_step_m
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m stack.policy.serve",
+        description="Serve a trained PPO policy on the bus: camera images in, Cartesian commands out.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="checkpoint.pt of a training run"
+    )
+    parser.add_argument("--name", default="policy", help="node name seen by the tools")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: until killed)")
+    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level)
+    policy = CheckpointPolicy(args.checkpoint)
+    config = PolicyNodeConfig(name=args.name, depth=policy.needs_depth)
+    with PolicyNode(policy, config, bus_config_from_args(args)) as node:
+        try:
+            node.run(duration=args.duration)
+        except KeyboardInterrupt:
+            node.log.info("interrupted; leaving the bus")
+
+
+if __name__ == "__main__":
+    main()

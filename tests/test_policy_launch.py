@@ -1,0 +1,69 @@
+"""The closed loop across real processes: sim, IK and policy nodes on loopback, in lockstep,
+end each episode where the same episode ends in one process."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import stack
+from stack.policy.checkpoint import load_policy
+from stack.policy.config import TrainConfig
+from stack.policy.evaluate import episode_seeds
+from stack.policy.launch import ClosedLoop
+from stack.policy.train import train
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """A policy after one tiny epoch of training (how well it grasps is not the point here)."""
+    out = tmp_path_factory.mktemp("policy")
+    train(TrainConfig(epochs=1, steps_per_epoch=50, out_dir=out, tensorboard=False, progress=False))
+    return out / "checkpoint.pt"
+
+
+def one_process_episode(path: Path, seed: int) -> dict:
+    policy = load_policy(path)
+    env = gym.make(stack.ENV_ID)
+    obs, info = env.reset(seed=seed)
+    steps, done = 0, False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        steps += 1
+        done = terminated or truncated
+    env.close()
+    return {
+        "steps": steps,
+        "outcome": info["outcome"],
+        "success": info["is_success"],
+        "tcp": info["tcp_position"],
+    }
+
+
+def test_lockstep_loop_over_the_bus_equals_one_process(checkpoint: Path, tmp_path) -> None:
+    loop = ClosedLoop(checkpoint, tmp_path)
+    try:
+        loop.wait_until_up(timeout=60)
+        for seed in episode_seeds(0, 2):
+            end = loop.episode(seed, timeout=120)
+            reference = one_process_episode(checkpoint, seed)
+            assert end["steps"] == reference["steps"]
+            assert end["outcome"] == reference["outcome"]
+            assert end["success"] is reference["success"]
+            np.testing.assert_allclose(end["tcp"], reference["tcp"], atol=1e-6)
+    finally:
+        loop.close()
+
+
+def test_launcher_refuses_a_missing_checkpoint(tmp_path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "stack.policy.launch", "--checkpoint", str(tmp_path / "none.pt")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "none.pt" in done.stderr and "stack.policy.train" in done.stderr
