@@ -177,7 +177,8 @@ def test_faults_never_break_the_limits_and_are_reported(tmp_path: Path) -> None:
     start = np.array([165.0, -115.0, 100.0, 0.0, 20.0, 0.0])
     faults = {"drop": 0.04, "delay": 0.04, "duplicate": 0.04, "corrupt": 0.04, "drop_reply": 0.03, "seed": 7}
     with emulator(port, tmp_path, cycles=900, start=start, max_late=10_000, **faults) as run:
-        with driver_for(port, miss_limit=50) as driver:
+        # A miss limit no stall of a loaded machine reaches: this test is about the injected faults.
+        with driver_for(port, miss_limit=1000) as driver:
             driver.activate()
             # Far targets, two beyond the ranges, so that the step and range limits bind throughout.
             target = start + np.array([300.0, -300.0, 30.0, -30.0, 30.0, -30.0])

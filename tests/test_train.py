@@ -166,8 +166,10 @@ def test_resume_after_a_kill_gives_the_same_result_as_an_unbroken_run(tmp_path):
     resumed = _cli(*options, "--out-dir", str(broken), "--resume")
     assert resumed.returncode == 0, resumed.stderr
 
+    # The reference runs in a fresh process too, free of the global torch state of other tests.
     unbroken = tmp_path / "unbroken"
-    train(parse_args([*options, "--out-dir", str(unbroken)]))
+    finished = _cli(*options, "--out-dir", str(unbroken))
+    assert finished.returncode == 0, finished.stderr
 
     a = load_checkpoint(broken / "checkpoint.pt")
     b = load_checkpoint(unbroken / "checkpoint.pt")

@@ -396,7 +396,8 @@ def run_experiment(config: ExperimentConfig, command: str = "python -m stack.pol
             "settings": config.settings(),
             "command": command,
         }
-        shipped = str(ship_checkpoint(best.run_dir / CHECKPOINT, config.ship_path, provenance))
+        shipped_path = ship_checkpoint(best.run_dir / CHECKPOINT, config.ship_path, provenance)
+        shipped = os.path.relpath(shipped_path)  # the report names it as a reader of the repo sees it
     results = ExperimentResults(
         runs=runs,
         trials=config.eval_trials,

@@ -1,0 +1,39 @@
+"""Shared pieces of the bus tests: free loopback endpoints, bounded waits, warm-up of links."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from stack.bus.launch import free_endpoint
+from stack.bus.session import BusConfig
+
+
+def wait_until(condition: Callable[[], object], timeout: float = 10.0, poll: float = 0.01) -> bool:
+    """Poll ``condition`` until it holds or ``timeout`` [s] passes; returns whether it held."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(poll)
+    return bool(condition())
+
+
+def hub_and_peer(namespace: str = "stack/arm0") -> tuple[BusConfig, BusConfig]:
+    """A listening config on a free loopback port and one that connects to it."""
+    endpoint = free_endpoint()
+    return BusConfig(listen=(endpoint,), namespace=namespace), BusConfig(
+        connect=(endpoint,), namespace=namespace
+    )
+
+
+def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float = 10.0) -> bool:
+    """Whether a subscriber on ``key`` became reachable from ``session`` within ``timeout`` [s]."""
+    publisher = session.declare_publisher(key)
+    try:
+        # zenoh-python returns a MatchingStatus here (its stub says bool).
+        return wait_until(lambda: getattr(publisher.matching_status, "matching", False), timeout)
+    finally:
+        publisher.undeclare()
