@@ -428,7 +428,9 @@ class ArmNode:
             info = self.task.after_step(state)
             if info is not None:
                 self._episode_over = True
-                self.node.event("episode_end", episode=self.episode, seed=self.seed, steps=self.steps, **info)
+                # The node's own fields win over a task's keys of the same name.
+                ends = {**info, "episode": self.episode, "seed": self.seed, "steps": self.steps}
+                self.node.event("episode_end", **ends)
                 self._set_hold(HoldReason.EPISODE_OVER, "episode ended")
 
     def _send_hold(self) -> None:

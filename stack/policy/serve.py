@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
 from stack.bus.messages import CameraImage
@@ -28,6 +29,8 @@ class CheckpointPolicy:
     """A trained actor behind the policy node: frames -> observation -> mean action -> TCP move."""
 
     def __init__(self, checkpoint: Path, env: EnvConfig | None = None) -> None:
+        # One image per call: a second thread costs more than it saves, many times more when busy.
+        torch.set_num_threads(1)
         _, train_config = load_for_eval(checkpoint)
         self.env = env if env is not None else EnvConfig()
         self.actor = load_policy(checkpoint)
