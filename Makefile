@@ -26,3 +26,4 @@ bench:
 	$(PY) bench/env.py
 	$(PY) bench/bus.py
 	$(PY) bench/train.py
+	$(PY) bench/rsi.py
