@@ -45,7 +45,7 @@ from stack.bus.messages import (
     StampedJointCommand,
     TargetPosition,
 )
-from stack.bus.node import Node, Received, ServiceRequest, configure_logging
+from stack.bus.node import Node, Received, ServiceRequest, add_run_arguments, configure_logging
 from stack.bus.safety import EstopLatch, Watchdog
 from stack.bus.session import BusConfig, add_bus_arguments, bus_config_from_args
 from stack.drivers.interface import ArmDriver, DriverError, JointCommand, JointState, LifecycleState
@@ -567,10 +567,7 @@ def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-camera", action="store_true", help="do not publish camera images")
     parser.add_argument("--depth", action="store_true", help="also publish the depth image")
-    parser.add_argument(
-        "--duration", type=float, help="stop after this many seconds (default: run until killed)"
-    )
-    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
+    add_run_arguments(parser)
     add_bus_arguments(parser)
 
 

@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     """``python -m stack.bus.ik_node``: the QP IK between the policy and the arm."""
     import argparse
 
-    from stack.bus.node import configure_logging
+    from stack.bus.node import add_run_arguments, configure_logging
     from stack.bus.session import add_bus_arguments, bus_config_from_args
     from stack.ik_qp import IkConfig
 
@@ -154,18 +154,13 @@ def main(argv: list[str] | None = None) -> None:
         "(for a camera that is not stamped by the arm)",
     )
     parser.add_argument("--name", default="ik", help="node name seen by the tools")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: until killed)")
-    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
+    add_run_arguments(parser)
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     controller = IkQpController(IkConfig(dt=args.dt, max_step=args.max_step, backend=args.backend))
     config = IkNodeConfig(name=args.name, match_stamp=not args.latest_state)
-    with IkNode(controller, config, bus_config_from_args(args)) as node:
-        try:
-            node.run(duration=args.duration)
-        except KeyboardInterrupt:
-            node.log.info("interrupted; leaving the bus")
+    IkNode(controller, config, bus_config_from_args(args)).serve(args.duration)
 
 
 if __name__ == "__main__":

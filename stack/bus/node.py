@@ -10,6 +10,7 @@ keep them short and hand work to the node's own thread through a :class:`Mailbox
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 import threading
@@ -34,6 +35,14 @@ LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 def configure_logging(level: str = "INFO") -> None:
     """Log to stderr with the node's name on each line; for entry points only."""
     logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr)
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--duration`` and ``--log-level``, which every node's entry point takes."""
+    parser.add_argument(
+        "--duration", type=float, help="stop after this many seconds (default: run until killed)"
+    )
+    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
 
 
 class Received(NamedTuple, Generic[T]):

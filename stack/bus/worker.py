@@ -67,6 +67,14 @@ class WorkerNode(abc.ABC, Generic[T]):
         self.stop()
         self.node.close()
 
+    def serve(self, duration: float | None = None) -> None:
+        """Run until killed or ``duration`` [s], then leave the bus; for entry points."""
+        with self:
+            try:
+                self.run(duration=duration)
+            except KeyboardInterrupt:
+                self.log.info("interrupted; leaving the bus")
+
     def __enter__(self) -> WorkerNode[T]:
         return self
 

@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m stack.drivers.camera``: publish a camera's frames on the simulator's image key."""
     # The bus is imported here: the capture source itself works without it.
     from stack.bus.messages import IMAGE, CameraImage
-    from stack.bus.node import Node, configure_logging
+    from stack.bus.node import Node, add_run_arguments, configure_logging
     from stack.bus.session import add_bus_arguments, bus_config_from_args
 
     parser = argparse.ArgumentParser(
@@ -235,10 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=20.0, help="frames per second to publish at most [Hz]")
     parser.add_argument("--frame-id", default="camera", help="frame_id of each image")
     parser.add_argument("--name", default="camera", help="node name seen by the tools")
-    parser.add_argument(
-        "--duration", type=float, help="stop after this many seconds (default: run until killed)"
-    )
-    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
+    add_run_arguments(parser)
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     if not args.rate > 0:

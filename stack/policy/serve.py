@@ -16,7 +16,7 @@ import torch
 from numpy.typing import NDArray
 
 from stack.bus.messages import CameraImage
-from stack.bus.node import configure_logging
+from stack.bus.node import add_run_arguments, configure_logging
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
 from stack.perception import make_processor
@@ -63,18 +63,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         "--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="checkpoint.pt of a training run"
     )
     parser.add_argument("--name", default="policy", help="node name seen by the tools")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: until killed)")
-    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
+    add_run_arguments(parser)
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     policy = CheckpointPolicy(args.checkpoint)
     config = PolicyNodeConfig(name=args.name, depth=policy.needs_depth)
-    with PolicyNode(policy, config, bus_config_from_args(args)) as node:
-        try:
-            node.run(duration=args.duration)
-        except KeyboardInterrupt:
-            node.log.info("interrupted; leaving the bus")
+    PolicyNode(policy, config, bus_config_from_args(args)).serve(args.duration)
 
 
 if __name__ == "__main__":
