@@ -140,7 +140,9 @@ def test_drives_the_arm_to_a_target_and_holds(tmp_path: Path) -> None:
             np.testing.assert_array_equal(driver.snapshot().correction, held)
             report = driver.diagnostics()
             assert report["answered"] > 0 and report["tripped"] is False and report["malformed"] == 0
-            assert len(driver.latencies()) == report["answered"]
+            # The loop goes on answering (holding) between the reads: one latency per answer.
+            recorded = len(driver.latencies())
+            assert report["answered"] <= recorded <= driver.diagnostics()["answered"]
         assert driver.state is LifecycleState.UNCONFIGURED
         run.finish()
     assert run.returncode == 2, "the emulator should stop RSI once the driver stops answering"
