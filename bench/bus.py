@@ -1,12 +1,21 @@
 """Bus benchmark: the project's encode -> Zenoh -> decode path against raw Zenoh bytes, same run.
 
 Round trips between two processes on loopback (this one pings, a child ``--pong`` process
-answers). "ours": the sender encodes the value (CDR) and publishes it with the sequence/time
-attachment; the answering node decodes and checks it (the drop-on-invalid path every node runs),
-encodes it again and publishes it back; the sender decodes and checks the answer. "raw": the
-same payload bytes, with the same Zenoh QoS, sent back unchanged by a bare callback, as in
-zenoh-python's z_ping/z_pong. Both modes alternate in blocks of ``--block`` round trips so that
-changing machine load hits them alike; median and p99 over all blocks.
+answers), three ways, each with one publisher and one subscriber per direction declared once:
+
+- "ours", what the nodes run: ``TypedPublisher.put`` encodes the value (CDR) and publishes it
+  with the sequence/time attachment; ``Node.subscribe`` in the answering process decodes and
+  checks it (the drop-on-invalid path) and hands it to a callback that puts it back the same
+  way; the sender's ``Node.subscribe`` decodes and checks the answer.
+- "framed": the same Zenoh calls as "ours" (the project's publishers, QoS, encoding and
+  attachment, the attachment read on receipt) with the payload bytes as they are: what the
+  Zenoh framing costs apart from the codec and the node's callback wrapper.
+- "raw": bare zenoh-python as in its z_ping/z_pong, the same payload bytes and QoS, except that
+  the answering side, like any receiver of the bytes, reads them (``to_bytes``) before it puts
+  them back.
+
+The modes alternate in blocks of ``--block`` round trips, in a different order every round, so
+that changing machine load hits them alike; median and p99 over all blocks.
 
 Also measured: one-way throughput (samples/s received and decoded in ``--seconds``), the codec
 alone against rosbags' serializer, and the closed loop's achievable rate: the arm, IK and policy
@@ -102,11 +111,22 @@ def _key(mode: str, direction: str, case: str) -> str:
     return f"{NAMESPACE}/{mode}/{direction}/{case}"
 
 
+MODES = ("ours", "framed", "raw")
+"""Round-trip modes, see the module docstring."""
+
+
+def _framed_payload(sample: zenoh.Sample) -> bytes:
+    """The payload of a sample, its attachment read as ``Node.subscribe`` reads it."""
+    attachment = sample.attachment
+    m.unpack_attachment(attachment.to_bytes() if attachment is not None else None)
+    return sample.payload.to_bytes()
+
+
 # The answering process ---------------------------------------------------------------------------
 
 
 def pong(endpoint: str) -> None:
-    """Answer every ping (ours: decode, check, encode, publish; raw: publish the bytes back)."""
+    """Answer every ping (ours: decode, check, encode, publish; framed and raw: the bytes back)."""
     node = Node("pong", BusConfig(listen=(endpoint,), namespace=NAMESPACE))
     session = node.session
     received: dict[str, int] = {}
@@ -115,15 +135,22 @@ def pong(endpoint: str) -> None:
         ours: TypedPublisher[Any] = node.publisher(
             _key("ours", "pong", case.name), case.codec, control=case.control
         )
+        framed: TypedPublisher[Any] = node.publisher(
+            _key("framed", "pong", case.name), case.codec, control=case.control
+        )
         raw = session.declare_publisher(_key("raw", "pong", case.name), **_qos(case.control))
 
         def answer_ours(sample: Received[Any], out: TypedPublisher[Any] = ours) -> None:
             out.put(sample.value)
 
+        def answer_framed(sample: zenoh.Sample, out: TypedPublisher[Any] = framed) -> None:
+            out.put_payload(_framed_payload(sample))
+
         def answer_raw(sample: zenoh.Sample, out: zenoh.Publisher = raw) -> None:
-            out.put(sample.payload)
+            out.put(sample.payload.to_bytes())
 
         node.subscribe(_key("ours", "ping", case.name), case.codec, answer_ours)
+        session.declare_subscriber(_key("framed", "ping", case.name), answer_framed)
         session.declare_subscriber(_key("raw", "ping", case.name), answer_raw)
 
         def count_ours(sample: Received[Any], name: str = case.name) -> None:
@@ -151,12 +178,13 @@ def pong(endpoint: str) -> None:
 
 
 class Pinger:
-    """Sends one sample and waits for its answer, in either mode, for every case."""
+    """Sends one sample and waits for its answer, in any mode, for every case."""
 
     def __init__(self, endpoint: str) -> None:
         self.node = Node("ping", BusConfig(connect=(endpoint,), namespace=NAMESPACE))
         self.answered = threading.Event()
         self.ours: dict[str, TypedPublisher[Any]] = {}
+        self.framed: dict[str, TypedPublisher[Any]] = {}
         self.raw: dict[str, zenoh.Publisher] = {}
         self.payloads: dict[str, bytes] = {}
         session = self.node.session
@@ -165,11 +193,19 @@ class Pinger:
                 _key("ours", "ping", case.name), case.codec, control=case.control
             )
             self.node.subscribe(_key("ours", "pong", case.name), case.codec, lambda s: self.answered.set())
+            self.framed[case.name] = self.node.publisher(
+                _key("framed", "ping", case.name), case.codec, control=case.control
+            )
+            session.declare_subscriber(_key("framed", "pong", case.name), self._on_framed)
             self.raw[case.name] = session.declare_publisher(
                 _key("raw", "ping", case.name), **_qos(case.control)
             )
             session.declare_subscriber(_key("raw", "pong", case.name), self._on_raw)
             self.payloads[case.name] = case.codec.encode(case.value)
+
+    def _on_framed(self, sample: zenoh.Sample) -> None:
+        _framed_payload(sample)
+        self.answered.set()
 
     def _on_raw(self, sample: zenoh.Sample) -> None:
         sample.payload.to_bytes()
@@ -181,6 +217,8 @@ class Pinger:
         start = time.perf_counter()
         if mode == "ours":
             self.ours[case.name].put(case.value)
+        elif mode == "framed":
+            self.framed[case.name].put_payload(self.payloads[case.name])
         else:
             self.raw[case.name].put(self.payloads[case.name])
         if not self.answered.wait(timeout):
@@ -190,7 +228,7 @@ class Pinger:
     def wait_ready(self, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout
         for case in CASES.values():
-            for mode in ("ours", "raw"):
+            for mode in MODES:
                 while self.round_trip(case, mode, timeout=0.2) is None:
                     if time.monotonic() > deadline:
                         raise RuntimeError("the pong process does not answer; see its output above")
@@ -201,11 +239,12 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def measure_rtt(pinger: Pinger, case: Case, rounds: int, block: int) -> dict[str, list[float]]:
-    """Round trips [µs] per mode, alternating blocks, the order reversed every round."""
-    times: dict[str, list[float]] = {"ours": [], "raw": []}
-    lost = {"ours": 0, "raw": 0}
+    """Round trips [µs] per mode, alternating blocks, the order rotated every round."""
+    times: dict[str, list[float]] = {mode: [] for mode in MODES}
+    lost = dict.fromkeys(MODES, 0)
     for r in range(rounds):
-        for mode in ("ours", "raw") if r % 2 == 0 else ("raw", "ours"):
+        order = MODES[r % len(MODES) :] + MODES[: r % len(MODES)]
+        for mode in order if r % 2 == 0 else order[::-1]:
             for _ in range(block // 10):  # warm the path after switching
                 pinger.round_trip(case, mode)
             for _ in range(block):
@@ -373,8 +412,8 @@ def _arm_status(watcher: Node) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
-    parser.add_argument("--rounds", type=int, default=6, help="alternating blocks per mode and case")
-    parser.add_argument("--block", type=int, default=300, help="round trips per block")
+    parser.add_argument("--rounds", type=int, default=10, help="alternating blocks per mode and case")
+    parser.add_argument("--block", type=int, default=200, help="round trips per block")
     parser.add_argument("--seconds", type=float, default=1.5, help="duration of each throughput run [s]")
     parser.add_argument("--loop-seconds", type=float, default=5.0, help="duration of each loop run [s]")
     parser.add_argument("--loop-hz", type=float, default=50.0, help="requested rate of the realtime loop")
@@ -406,7 +445,7 @@ def main() -> None:
         for case in CASES.values():
             times = measure_rtt(pinger, case, args.rounds, args.block)
             size = len(pinger.payloads[case.name])
-            for mode, prefix in (("ours", ""), ("raw", "raw_")):
+            for mode, prefix in (("ours", ""), ("framed", "framed_"), ("raw", "raw_")):
                 result[f"{prefix}{case.name}_rtt_median_us"] = statistics.median(times[mode])
                 result[f"{prefix}{case.name}_rtt_p99_us"] = percentile(times[mode], 99)
             result[f"{case.name}_bytes"] = size
@@ -442,13 +481,18 @@ def main() -> None:
     if args.json:
         print(json.dumps(result))
         return
-    columns = ("ours med", "raw med", "ours p99", "raw p99", "overhead")
-    print(f"{'round trip [µs]':<22} " + " ".join(f"{c:>9}" for c in columns) + f" {'bytes':>7}")
+    columns = ("ours med", "framed med", "raw med", "ours p99", "raw p99", "overhead")
+    print(f"{'round trip [µs]':<22} " + " ".join(f"{c:>10}" for c in columns) + f" {'bytes':>7}")
     for name in CASES:
+        figures = [
+            result[f"{prefix}{name}_rtt_{stat}_us"]
+            for prefix, stat in (("", "median"), ("framed_", "median"), ("raw_", "median"), ("", "p99"))
+        ]
+        figures.append(result[f"raw_{name}_rtt_p99_us"])
         print(
-            f"{name:<22} {result[f'{name}_rtt_median_us']:>9.1f} {result[f'raw_{name}_rtt_median_us']:>9.1f} "
-            f"{result[f'{name}_rtt_p99_us']:>9.1f} {result[f'raw_{name}_rtt_p99_us']:>9.1f} "
-            f"{result[f'{name}_overhead']:>+9.1%} {result[f'{name}_bytes']:>7}"
+            f"{name:<22} "
+            + " ".join(f"{x:>10.1f}" for x in figures)
+            + f" {result[f'{name}_overhead']:>+10.1%} {result[f'{name}_bytes']:>7}"
         )
     print(f"\n{'throughput [1/s]':<22} {'ours':>9} {'raw':>9}")
     for name in CASES:

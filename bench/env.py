@@ -1,14 +1,21 @@
 """Environment steps per second: ``stack/ArmGrasp-v0`` against PyBullet's ``KukaCamGymEnv`` at 84 x 84.
 
 One of our steps is the whole task step: the action through the QP IK, physics for one control
-period (0.05 s, 12 DART steps), an 84 px RGB-D frame of the scene camera, and the perception
-processor. The peer is PyBullet's camera grasping env with its camera set to 84 x 84, stepped the
-same way (uniform random actions, reset when an episode ends, resets counted in the time).
+period (0.05 s, 12 DART steps), an 84 px RGB-D frame of the observation's camera (the wrist
+camera), and the perception processor. The peer is PyBullet's camera grasping env with its camera
+set to 84 x 84, stepped the same way (uniform random actions, reset when an episode ends, resets
+counted in the time).
 
 Measured side by side in one run: ``--rounds`` rounds, each timing every contender for
 ``--seconds``, the order reversed every round so that changing machine load hits all alike;
-medians over the rounds. The 2-env vector is gymnasium's ``AsyncVectorEnv`` (one process per env)
-and counts env steps (two per vector step). A breakdown of our step (median per call) comes with it.
+medians over the rounds. The ratio to PyBullet is the median of the rounds' own ratios (the two
+contenders of one round ran seconds apart, under the same load). Beside wall-clock rates come
+rates per second of the process's CPU time (``*_per_cpu_s``), which a busy machine disturbs far
+less: a process that waits for a core uses no CPU time meanwhile. The 2-env vector is gymnasium's
+``AsyncVectorEnv`` (one process per env, same-step autoreset as in training) and counts env steps
+(two per vector step). The breakdown of our step is measured
+inside real steps under the same random actions: each part's median time per step [ms], and
+``rest_ms``, the env's own code between them (action check, outcome, reward, info).
 
 PyBullet's ``pybullet_envs`` package does not import beside gym 0.26 (its ``__init__`` registers
 envs through an API gym removed), and its env modules import ``pkg_resources``, which setuptools
@@ -49,15 +56,19 @@ from stack.policy.env import ArmGraspEnv
 Stepper = Callable[[], None]
 
 
-def rate(step: Stepper, seconds: float, per_call: int = 1) -> float:
-    """Calls of ``step`` per second over about ``seconds`` [s], times ``per_call`` env steps each."""
+def rate(step: Stepper, seconds: float, per_call: int = 1) -> tuple[float, float]:
+    """Env steps per second of wall-clock time and per second of this process's CPU time.
+
+    ``step`` is called for about ``seconds`` [s]; each call counts ``per_call`` env steps.
+    """
     step()  # warm
     n = 0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     while (elapsed := time.perf_counter() - start) < seconds:
         step()
         n += 1
-    return n * per_call / elapsed
+    cpu = time.process_time() - cpu_start
+    return n * per_call / elapsed, n * per_call / max(cpu, 1e-9)
 
 
 def ours_single(seed: int) -> tuple[Stepper, Callable[[], None]]:
@@ -78,12 +89,16 @@ def make_env() -> gym.Env:
 
 
 def ours_vector(seed: int, n: int = 2) -> tuple[Stepper, Callable[[], None]]:
-    envs = gym.vector.AsyncVectorEnv([make_env] * n, context="forkserver")
+    # As training makes it (``stack.policy.train.VectorEnvs``): an env that ends resets within the
+    # same step, so every vector step is n env steps, as every call of ``ours_single`` is one.
+    envs = gym.vector.AsyncVectorEnv(
+        [make_env] * n, context="forkserver", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
     envs.reset(seed=[seed + i for i in range(n)])
     rng = np.random.default_rng(seed)
 
     def step() -> None:
-        envs.step(rng.uniform(-1, 1, (n, 3)).astype(np.float32))  # resets itself (next step)
+        envs.step(rng.uniform(-1, 1, (n, 3)).astype(np.float32))
 
     return step, envs.close
 
@@ -122,36 +137,48 @@ def pybullet_kukacam(seed: int, size: int = 84) -> tuple[Stepper, Callable[[], N
     return step, env.close
 
 
-def breakdown(seed: int, calls: int = 300) -> dict[str, float]:
-    """Median time [ms] of each part of our step, called apart from the others."""
+def breakdown(seed: int, steps: int = 1000) -> dict[str, float]:
+    """Median time [ms] per step of each part of our step, timed inside real steps.
+
+    The parts' methods are wrapped on this one env's objects; the actions are uniform random, as
+    in the rate measurement, so the arm moves, touches and resets as it does there.
+    """
     env = ArmGraspEnv()
     env.reset(seed=seed)
-    q = env.sim.read_state().positions
-    dx = np.array([0.01, -0.01, 0.005])
-    rgb, depth = env.sim.render("scene")
+    rng = np.random.default_rng(seed)
+    spent: dict[str, float] = {}
 
-    def whole_step() -> None:
-        *_, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
+    def timed(owner: object, method: str, part: str) -> None:
+        call = getattr(owner, method)
+
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            start = time.perf_counter()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                spent[part] += time.perf_counter() - start
+
+        setattr(owner, method, wrapper)
+
+    timed(env.sim, "step", "physics_ms")  # one control period (and the grasp's, on a reaching step)
+    timed(env.ik, "solve", "ik_ms")
+    timed(env.sim, "render", "render_ms")
+    timed(env.processor, "step", "perception_ms")
+    parts = ("physics_ms", "ik_ms", "render_ms", "perception_ms")
+    samples: dict[str, list[float]] = {name: [] for name in (*parts, "rest_ms", "env_step_ms")}
+    for _ in range(steps):
+        spent.update(dict.fromkeys(parts, 0.0))
+        start = time.perf_counter()
+        *_, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        total = time.perf_counter() - start
+        for name in parts:
+            samples[name].append(spent[name])
+        samples["rest_ms"].append(total - sum(spent.values()))
+        samples["env_step_ms"].append(total)
         if terminated or truncated:
             env.reset()
-
-    parts: dict[str, Callable[[], object]] = {
-        "physics_ms": env.sim.step,
-        "ik_ms": lambda: env.ik.solve(q, dx),
-        "render_ms": lambda: env.sim.render("scene"),
-        "perception_ms": lambda: env.processor.step(rgb, depth),
-        "env_step_ms": whole_step,
-    }
-    result = {}
-    for name, call in parts.items():
-        times = []
-        for _ in range(calls):
-            start = time.perf_counter()
-            call()
-            times.append(time.perf_counter() - start)
-        result[name] = float(np.median(times) * 1e3)
     env.close()
-    return result
+    return {name: float(np.median(values) * 1e3) for name, values in samples.items()}
 
 
 def main() -> None:
@@ -171,20 +198,26 @@ def main() -> None:
     }
     built = {name: (make(args.seed), per_call) for name, (make, per_call) in contenders.items()}
     rates: dict[str, list[float]] = {name: [] for name in contenders}
+    cpu_rates: dict[str, list[float]] = {name: [] for name in contenders}
     order = list(contenders)
     for _ in range(args.rounds):
         for name in order:
             (step, _), per_call = built[name]
-            rates[name].append(rate(step, args.seconds, per_call))
+            wall, cpu = rate(step, args.seconds, per_call)
+            rates[name].append(wall)
+            cpu_rates[name].append(cpu)
         order.reverse()
     for (_, close), _ in built.values():
         close()
 
+    ours, peer = "env_steps_per_s", "pybullet_kukacam84_steps_per_s"
     result: dict[str, Any] = {name: float(np.median(values)) for name, values in rates.items()}
-    result["ratio_vs_pybullet_kukacam84"] = (
-        result["env_steps_per_s"] / result["pybullet_kukacam84_steps_per_s"]
-    )
-    result["vector_2_scaling"] = result["env_steps_per_s_2_vector"] / result["env_steps_per_s"]
+    result["ratio_vs_pybullet_kukacam84"] = float(np.median(np.divide(rates[ours], rates[peer])))
+    result["vector_2_scaling"] = float(np.median(np.divide(rates["env_steps_per_s_2_vector"], rates[ours])))
+    # The vector's work runs in its worker processes, whose CPU time this process does not see.
+    for name in (ours, peer):
+        result[name.replace("_per_s", "_per_cpu_s")] = float(np.median(cpu_rates[name]))
+    result["ratio_vs_pybullet_kukacam84_cpu"] = float(np.median(np.divide(cpu_rates[ours], cpu_rates[peer])))
     result["breakdown"] = breakdown(args.seed)
     result["rounds"] = {name: [round(v, 1) for v in values] for name, values in rates.items()}
     result["machine"] = {
@@ -199,6 +232,11 @@ def main() -> None:
     for name in contenders:
         print(f"{name:36s} {result[name]:9.1f}   {result['rounds'][name]}")
     print(f"ours / PyBullet KukaCamGymEnv 84 px: {result['ratio_vs_pybullet_kukacam84']:.1f} x")
+    print(
+        f"per CPU second: ours {result['env_steps_per_cpu_s']:.1f}, PyBullet "
+        f"{result['pybullet_kukacam84_steps_per_cpu_s']:.1f}, "
+        f"{result['ratio_vs_pybullet_kukacam84_cpu']:.1f} x"
+    )
     print(f"2-env vector / 1 env: {result['vector_2_scaling']:.2f} x")
     print(
         "our step's parts [ms, median]: " + ", ".join(f"{k} {v:.3f}" for k, v in result["breakdown"].items())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -372,6 +373,109 @@ def test_corrupted_payloads_decode_to_checked_values_or_are_refused(name: str, d
         assert math.isfinite(value.stamp) and value.stamp >= 0
 
 
+# The short paths for the bus's own payloads accept exactly what the field-by-field reader accepts ------
+
+LIMITS = m.DEFAULT_LIMITS
+POSITION_LOW, POSITION_HIGH = LIMITS.position_range
+VELOCITY_LOW, VELOCITY_HIGH = LIMITS.velocity_range
+
+
+def near_bounds(low: float, high: float) -> st.SearchStrategy[float]:
+    """Values in range, at its ends, just beyond them, far beyond, NaN and infinities."""
+    edges = [low, high, math.nextafter(low, -math.inf), math.nextafter(high, math.inf)]
+    return st.one_of(
+        st.floats(low, high),
+        st.sampled_from([*edges, 2 * high - low, math.nan, math.inf, -math.inf]),
+    )
+
+
+def outcome(codec: m.Codec[Any], payload: bytes) -> Any:
+    """What a node gets from a payload: the decoded fields, or the reason it is dropped."""
+    try:
+        value = codec.decode(payload)
+    except MessageError as error:
+        return error.problem
+    velocities = getattr(value, "velocities", np.zeros(0))
+    return (value.stamp, value.positions.tolist(), velocities.tolist(), value.gripper)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    stamps,
+    st.tuples(*(near_bounds(lo, hi) for lo, hi in zip(POSITION_LOW[:6], POSITION_HIGH[:6], strict=True))),
+    st.tuples(*(near_bounds(lo, hi) for lo, hi in zip(VELOCITY_LOW[:6], VELOCITY_HIGH[:6], strict=True))),
+    near_bounds(POSITION_LOW[6] / FINGER_TRAVEL, POSITION_HIGH[6] / FINGER_TRAVEL),
+)
+def test_own_joint_layout_decodes_like_a_foreign_one(
+    stamp: float, q: tuple[float, ...], v: tuple[float, ...], gripper: float
+) -> None:
+    """Our payloads take the one-struct path, a frame id sends the same values field by field."""
+    positions, speeds = np.array(q), np.array(v)
+    cases: list[tuple[m.Codec[Any], bytes, Any]] = [
+        (m.JOINT_STATE, m.JOINT_STATE.encode(JointState(positions, speeds, gripper, stamp)), speeds),
+        (m.JOINT_COMMAND, m.JOINT_COMMAND.encode(m.StampedJointCommand(positions, gripper, stamp)), None),
+    ]
+    for codec, own, velocity in cases:
+        foreign = ros_bytes(ros_joint_state(stamp, positions, gripper, velocity, "base"), codec.msgtype)
+        assert outcome(codec, own) == outcome(codec, foreign)
+
+
+def test_own_joint_layout_with_a_bad_stamp_is_refused() -> None:
+    payload = bytearray(m.JOINT_STATE.encode(JointState(np.zeros(6), np.zeros(6), 0.5, 1.0)))
+    for sec, nanosec in ((-1, 0), (0, 1_000_000_000)):
+        payload[4:12] = struct.pack("<iI", sec, nanosec)
+        with pytest.raises(MessageError) as caught:
+            m.JOINT_STATE.decode(bytes(payload))
+        assert caught.value.problem is Problem.RANGE
+
+
+def test_decoded_joint_arrays_are_read_only_on_every_path() -> None:
+    q, v = np.full(6, 0.1), np.full(6, 0.2)
+    own = m.JOINT_STATE.encode(JointState(q, v, 0.5, 1.0))
+    foreign = ros_bytes(ros_joint_state(1.0, q, 0.5, v, "base"), m.JointStateCodec.msgtype)
+    for payload in (own, foreign):
+        state = m.JOINT_STATE.decode(payload)
+        for array in (state.positions, state.velocities):
+            assert array.shape == (6,) and array.dtype == np.float64
+            with pytest.raises(ValueError):
+                array[0] = 1.0
+    # A decoded value goes out again unchanged (the IK node re-publishes what it read).
+    assert m.JOINT_STATE.encode(m.JOINT_STATE.decode(own)) == own
+
+
+def test_a_camera_stream_is_checked_on_every_frame() -> None:
+    """After one checked frame, frames of the same size are read by comparison: still checked."""
+    codec = m.ImageCodec()
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, (6, 5, 3), dtype=np.uint8) for _ in range(3)]
+    for i, pixels in enumerate(frames):
+        image = codec.decode(codec.encode(m.CameraImage(pixels, 2.0 + i, "cam")))
+        np.testing.assert_array_equal(image.data, pixels)
+        assert (image.stamp, image.frame_id, image.data.flags.writeable) == (2.0 + i, "cam", False)
+    valid = codec.encode(m.CameraImage(frames[0], 2.0, "cam"))
+    other = ros_bytes(ros_image(2.0, "cam", frames[0], "bgr8"), m.ImageCodec.msgtype)
+    assert len(other) == len(valid)  # same size, other header bytes
+    bad_stamp = bytearray(valid)
+    bad_stamp[4:8] = struct.pack("<i", -5)
+    for payload, problem in ((other, Problem.TYPE), (bytes(bad_stamp), Problem.RANGE)):
+        with pytest.raises(MessageError) as caught:
+            codec.decode(payload)
+        assert caught.value.problem is problem
+    depth = np.full((4, 4), 1.5, np.float32)
+    assert codec.decode(codec.encode(m.CameraImage(depth, 1.0))).data[0, 0] == 1.5
+    depth[2, 1] = np.nan
+    with pytest.raises(MessageError) as caught:
+        codec.decode(codec.encode(m.CameraImage(depth, 1.0)))
+    assert caught.value.problem is Problem.NAN
+
+
+def test_images_that_are_not_c_contiguous_encode_like_a_copy() -> None:
+    pixels = np.arange(6 * 8 * 3, dtype=np.uint8).reshape(6, 8, 3)[:, ::2]
+    payload = m.IMAGE.encode(m.CameraImage(pixels, 1.0))
+    assert payload == m.IMAGE.encode(m.CameraImage(np.ascontiguousarray(pixels), 1.0))
+    np.testing.assert_array_equal(m.IMAGE.decode(payload).data, pixels)
+
+
 # Stamps and attachments ---------------------------------------------------------------------------------
 
 
@@ -381,6 +485,16 @@ def test_canonical_stamps_survive_any_number_of_trips(stamp: float) -> None:
     assert canonical_stamp(once) == once
     assert abs(once - stamp) <= 5e-10 + 1e-15 * stamp
     assert time_to_stamp(*stamp_to_time(once)) == once
+
+
+@given(st.floats(2.0**31 - 2, 2.0**31 + 1) | st.floats(0.0, 2.0**31 + 1))
+def test_stamps_are_rounded_to_the_nanosecond_up_to_the_last_second(stamp: float) -> None:
+    nanoseconds = round(stamp * 1e9)
+    if nanoseconds < 2**31 * 1_000_000_000:
+        assert stamp_to_time(stamp) == divmod(nanoseconds, 1_000_000_000)
+    else:
+        with pytest.raises(MessageError):
+            stamp_to_time(stamp)
 
 
 @pytest.mark.parametrize(

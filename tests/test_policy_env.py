@@ -158,7 +158,24 @@ def test_action_moves_the_tcp_along_the_action(env):
     assert abs(moved[1]) < 0.005 and abs(moved[2]) < 0.005, moved
 
 
-def test_observation_shows_the_cube_and_the_gripper(env):
+def test_the_wrist_observation_shows_the_cube_at_its_depth(env):
+    assert env.config.camera == "wrist"
+    for seed in (4, 5, 6):
+        obs, _ = env.reset(seed=seed)
+        camera = env.sim.camera("wrist")
+        top = env.sim.object_pose()[:3, 3] + (0.0, 0.0, 0.02)  # the 4 cm cube's top face
+        uv, z = camera.project_with_depth(top)
+        u, v = np.round(uv[0]).astype(int)
+        assert 0 <= u < 84 and 0 <= v < 84, "the target is in view from home"
+        r, g, b = obs[:3, v, u].astype(int)
+        assert r > 150 and g < 80 and b < 80, (r, g, b)
+        near, far = env.config.observation_perception.depth_range
+        seen = near + obs[3, v, u] / 255.0 * (far - near)
+        assert abs(seen - z[0]) < 0.01, (seen, z[0])
+
+
+def test_the_scene_camera_observation_shows_the_cube_and_the_gripper():
+    env = ArmGraspEnv(EnvConfig(camera="scene"))
     obs, _ = env.reset(seed=4)
     camera = env.sim.camera("scene")
     ((u, v),) = np.round(camera.project(env.sim.object_pose()[:3, 3])).astype(int)
@@ -167,9 +184,10 @@ def test_observation_shows_the_cube_and_the_gripper(env):
     flange = env.sim.world.flange_pose()[:3, 3]
     uv, z = camera.project_with_depth(flange)
     u, v = np.round(uv[0]).astype(int)
-    near, far = env.config.perception.depth_range
+    near, far = env.config.observation_perception.depth_range
     seen = near + obs[3, v, u] / 255.0 * (far - near)
     assert abs(seen - z[0]) < 0.1, (seen, z[0])  # the gripper, not the table behind it
+    env.close()
 
 
 def test_gray4_stacks_the_last_four_frames():

@@ -189,7 +189,8 @@ def test_figure_4_and_the_gif_show_the_first_successful_episode(tmp_path):
     png = Image.open(out / "joint_angles.png")
     assert png.format == "PNG" and png.size == (840, 480)
     gif = Image.open(out / "episode.gif")
-    assert gif.format == "GIF" and gif.size == (256, 171)  # 48 x 32 enlarged to a 256 px long side
+    # The 48 x 32 render beside the 32 x 32 observation, enlarged to a 512 px long side.
+    assert gif.format == "GIF" and gif.size == (512, 205)
     assert getattr(gif, "n_frames", 1) == first.steps + 1
     # Frames are rendered only until the first success: the failing row's 10 episodes and one more.
     assert envs[0].rendered == sum(e.steps + 1 for e in report.rows["away"]) + first.steps + 1

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from stack.drivers.interface import JointCommand
-from stack.robot.urdf import TCP_OFFSET, WRIST_CAMERA_OFFSET
+from stack.robot.urdf import TCP_OFFSET, wrist_camera_pose
 from stack.sim_dart.camera import CameraModel, look_at
 from stack.sim_dart.config import LightConfig, RandomizationConfig, RendererConfig, SimConfig
 from stack.sim_dart.driver import SimDriver
@@ -71,22 +71,30 @@ def test_the_cube_appears_where_the_scene_camera_projects_it(driver: SimDriver, 
     np.testing.assert_allclose(np.abs(local).max(axis=1), HALF, atol=1e-3)
 
 
-def test_the_wrist_camera_sees_the_cube_below_it(driver: SimDriver) -> None:
+def test_the_wrist_camera_sees_the_cube_on_its_optical_axis(driver: SimDriver) -> None:
     driver.reset(seed=4)
     cube = driver.object_pose()[:3, 3]
     rotation = down_rotation(math.pi / 2)
-    # TCP placed so that the camera, offset on the flange, is 20 cm straight above the cube.
-    tcp = cube - rotation @ np.asarray(WRIST_CAMERA_OFFSET) + (0.0, 0.0, 0.2 + HALF - TCP_OFFSET)
+    # Flange placed so that the cube's centre lies on the camera's optical axis, 20 cm away.
+    flange_camera = wrist_camera_pose()
+    axis = rotation @ flange_camera[:3, 2]
+    flange = cube - 0.2 * axis - rotation @ flange_camera[:3, 3]
+    tcp = flange + rotation @ np.array([0.0, 0.0, TCP_OFFSET])
     solution = TcpIk().solve(tcp, rotation, driver.read_state().positions)
     assert solution.converged
     driver.world.reset(positions=solution.positions, object_xy_yaw=(cube[0], cube[1], 0.0))
     mask, _, depth = object_pixels(driver, "wrist")
     camera = driver.camera("wrist")
     np.testing.assert_allclose(camera.world_from_camera, driver.world.wrist_camera_pose())
-    assert mask.sum() > 100
-    assert np.linalg.norm(centroid(mask) - camera.project(cube)[0]) < 1.0
-    assert np.linalg.norm(centroid(mask) - outline_centroid(camera, driver.object_pose())) < 0.5
-    np.testing.assert_allclose(depth[mask], 0.2, atol=1e-3)  # the top face, seen square on
+    np.testing.assert_allclose(camera.world_from_camera[:3, 3], cube - 0.2 * axis, atol=1e-4)
+    assert mask.sum() > 25  # 4 cm at 20 cm through the 115° lens
+    assert np.linalg.norm(centroid(mask) - camera.project(cube)[0]) < 1.5
+    assert np.linalg.norm(camera.project(cube)[0] - (camera.cx, camera.cy)) < 0.5  # on the axis
+    # Every cube pixel deprojects onto the cube's surface.
+    v, u = np.nonzero(mask)
+    points = camera.deproject(u, v, depth[mask])
+    local = (points - driver.object_pose()[:3, 3]) @ driver.object_pose()[:3, :3]
+    np.testing.assert_allclose(np.abs(local).max(axis=1), HALF, atol=1.5e-3)
 
 
 def test_the_same_seed_gives_the_same_image_and_another_seed_another() -> None:
@@ -110,6 +118,37 @@ def test_the_image_follows_the_arm(driver: SimDriver) -> None:
         driver.step()
     after, _ = driver.render("scene")
     assert np.mean(np.any(before != after, axis=-1)) > 0.01
+
+
+def test_every_frame_is_its_own_array(driver: SimDriver) -> None:
+    driver.reset(seed=2)
+    rgb, depth = driver.render("scene")
+    kept_rgb, kept_depth = rgb.copy(), depth.copy()
+    driver.world.place_object(10.0, 10.0)  # out of view: the next frame differs
+    other_rgb, other_depth = driver.render("scene")
+    driver.reset(seed=2)
+    assert rgb.flags.c_contiguous and depth.flags.c_contiguous
+    assert not np.shares_memory(rgb, other_rgb) and not np.shares_memory(depth, other_depth)
+    np.testing.assert_array_equal(rgb, kept_rgb)
+    np.testing.assert_array_equal(depth, kept_depth)
+    assert np.any(other_depth != depth)
+
+
+def test_renderers_in_one_process_take_turns_with_their_own_contexts() -> None:
+    """Each renderer makes its own GL context current; interleaved frames match each one's own."""
+    with SimDriver(seed=3) as first, SimDriver(seed=4) as second:
+        alone = [first.render("scene"), second.render("scene")]
+        for _ in range(2):
+            interleaved = [first.render("scene"), second.render("scene")]
+            for (rgb, depth), (rgb_alone, depth_alone) in zip(interleaved, alone, strict=True):
+                np.testing.assert_array_equal(rgb, rgb_alone)
+                np.testing.assert_array_equal(depth, depth_alone)
+        assert np.any(alone[0][1] != alone[1][1]), "the two episodes place the cube apart"
+    # A renderer made after others were closed draws as well.
+    with SimDriver(seed=3) as again:
+        rgb, depth = again.render("scene")
+    np.testing.assert_array_equal(rgb, alone[0][0])
+    np.testing.assert_array_equal(depth, alone[0][1])
 
 
 def shape_skeleton(name: str, shape: dart.dynamics.Shape, x: float, color=(0.2, 0.6, 0.9, 1.0)):

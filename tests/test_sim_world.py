@@ -4,7 +4,7 @@ import pytest
 
 from stack.robot.dh import JOINT_LIMITS
 from stack.robot.scene import WORKSPACE
-from stack.robot.urdf import FINGER_TRAVEL, JOINT_EFFORT_LIMITS, JOINT_VELOCITY_LIMITS
+from stack.robot.urdf import FINGER_TRAVEL, FINGER_VELOCITY, JOINT_EFFORT_LIMITS, JOINT_VELOCITY_LIMITS
 from stack.sim_dart.config import OBJECT_PRESETS, ObjectConfig, PhysicsConfig, SimConfig
 from stack.sim_dart.exceptions import SimConfigError
 from stack.sim_dart.reach import TcpIk, down_rotation
@@ -60,6 +60,58 @@ def test_servos_track_a_set_point_within_the_speed_limits(world: ArmWorld) -> No
     limits = np.asarray(JOINT_VELOCITY_LIMITS)
     assert np.all(peak <= limits * 1.01)
     assert np.any(peak > 0.5 * limits), "the move should reach the speed limit of some joint"
+
+
+class RecordingSkeleton:
+    """Stands in for the arm's skeleton: records the positions it reports and the commands it is given."""
+
+    def __init__(self, skeleton: dart.dynamics.Skeleton) -> None:
+        self.skeleton = skeleton
+        self.positions: list[np.ndarray] = []
+        self.commands: list[np.ndarray] = []
+
+    def getPositions(self) -> np.ndarray:
+        q = self.skeleton.getPositions()
+        self.positions.append(np.array(q))
+        return q
+
+    def setCommands(self, commands: np.ndarray) -> None:
+        self.commands.append(np.array(commands))
+        self.skeleton.setCommands(commands)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.skeleton, name)
+
+
+def test_every_physics_step_sets_the_servo_law_as_commands(world: ArmWorld) -> None:
+    world.reset(seed=0)
+    # The fingers apart from each other, so that the centring term works; the arm's set-point far
+    # enough for some joints to saturate at their speed limits.
+    q = np.asarray(world.arm.getPositions()).copy()
+    q[6:] = (0.04, 0.01)
+    world.arm.setPositions(q)
+    world.set_targets(world.home_positions + np.array([1.0, -0.5, 0.02, -0.8, 0.5, 0.01]), 0.2)
+    recorder = RecordingSkeleton(world.arm)
+    world.arm = recorder  # a stand-in with the methods the step calls
+    try:
+        world.step(steps=30)
+    finally:
+        world.arm = recorder.skeleton
+    physics = world.config.physics
+    gain = np.array([physics.arm_gain] * 6 + [physics.finger_gain] * 2)
+    limit = np.array([*JOINT_VELOCITY_LIMITS, FINGER_VELOCITY, FINGER_VELOCITY])
+    target = np.array([*(world.home_positions + np.array([1.0, -0.5, 0.02, -0.8, 0.5, 0.01])), 0.0, 0.0])
+    target[6:] = 0.2 * FINGER_TRAVEL
+    assert len(recorder.commands) == len(recorder.positions) == 30
+    saturated = False
+    for q, command in zip(recorder.positions, recorder.commands, strict=True):
+        expected = np.clip(gain * (target - q), -limit, limit)
+        centring = physics.finger_centring_gain * (q[6] - q[7]) / 2.0
+        expected[6] -= centring
+        expected[7] += centring
+        np.testing.assert_array_equal(command, np.clip(expected, -limit, limit))
+        saturated |= bool(np.any(np.abs(command[:6]) == limit[:6]))
+    assert saturated, "the set-point should be far enough to saturate a joint"
 
 
 def test_a_set_point_beyond_a_limit_stops_at_the_limit(world: ArmWorld) -> None:

@@ -296,3 +296,23 @@ def test_other_options_train_and_load(tmp_path, changes):
     policy = load_policy(tmp_path / "checkpoint.pt")
     assert policy.ac.cfg == result.ac.cfg
     assert policy(np.zeros(OBS_SHAPE, np.uint8)).shape == (3,)
+
+
+def test_a_warm_start_begins_from_the_checkpoints_networks(trained, tmp_path):
+    source = load_checkpoint(trained / "checkpoint.pt")
+    warm = _config(tmp_path / "warm", init_from=trained / "checkpoint.pt", epochs=1, reward_mode="sparse")
+    from stack.policy.train import Trainer
+
+    trainer = Trainer(warm)
+    for name, value in trainer.ac.state_dict().items():
+        torch.testing.assert_close(value, source["model"][name], rtol=0, atol=0)
+    assert trainer.start_epoch == 0 and trainer.rows == []
+    result = trainer.run()
+    payload = load_checkpoint(result.checkpoint)
+    assert payload["epoch"] == 1
+    assert payload["config"]["init_from"] == str(trained / "checkpoint.pt")
+    # Another network shape is refused, naming the option.
+    other = _config(tmp_path / "other", init_from=trained / "checkpoint.pt")
+    other = dataclasses.replace(other, net=dataclasses.replace(other.net, hidden=32))
+    with pytest.raises(CheckpointError, match="--init-from"):
+        Trainer(other)

@@ -377,7 +377,7 @@
   </joint>
   <link name="wrist_camera" />
   <joint name="wrist_camera_joint" type="fixed">
-    <origin xyz="0.075 0 0" rpy="0 0 0" />
+    <origin xyz="0.07 0 0.05" rpy="0 -0.16324028278483738 0" />
     <parent link="flange" />
     <child link="wrist_camera" />
   </joint>

@@ -5,7 +5,8 @@ primitives aligned to their size counted from the end of the 4-byte encapsulatio
 as a uint32 length that counts the trailing NUL, no padding after the last field), and a reader of
 either byte order that checks every length against the payload before it trusts it. It is several
 times faster than rosbags' generic code on these small messages (see ``bench/bus.py``), which
-matters because the bus decodes every sample twice per control step.
+matters because the bus decodes every sample twice per control step; ``stack.bus.messages``
+packs the bus's own fixed layouts in one ``struct`` call each and uses this reader for the rest.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ ENCAPSULATION_LE = b"\x00\x01\x00\x00"
 """CDR encapsulation header: plain CDR, little endian, no options."""
 
 _MAX_SEC = 2**31 - 1
+_MAX_STAMP = float(_MAX_SEC)
 _I32_U32 = {"<": struct.Struct("<iI"), ">": struct.Struct(">iI")}
 _U32 = {"<": struct.Struct("<I"), ">": struct.Struct(">I")}
 _F64 = {"<": struct.Struct("<d"), ">": struct.Struct(">d")}
@@ -39,6 +41,8 @@ def stamp_to_time(stamp: float) -> tuple[int, int]:
     Raises:
         MessageError: for a NaN, infinite, negative or too large (>= 2**31 s) time.
     """
+    if 0.0 <= stamp < _MAX_STAMP:  # every valid stamp but the last second, in one comparison
+        return divmod(round(stamp * 1e9), 1_000_000_000)
     if not math.isfinite(stamp):
         raise MessageError(Problem.NAN, f"time stamp is {stamp}; stamp samples with a finite time [s]")
     nanoseconds = round(stamp * 1e9)
@@ -64,13 +68,6 @@ def canonical_stamp(stamp: float) -> float:
 @functools.cache
 def _f64_struct(order: str, count: int) -> struct.Struct:
     return struct.Struct(f"{order}{count}d")
-
-
-def string_sequence_block(texts: tuple[str, ...]) -> bytes:
-    """CDR bytes of a string sequence that starts 4-aligned (the same wherever it starts)."""
-    writer = CdrWriter()
-    writer.string_sequence(texts)
-    return bytes(writer.buffer[4:])
 
 
 class CdrWriter:
@@ -120,16 +117,6 @@ class CdrWriter:
         self.u32(len(texts))
         for text in texts:
             self.string(text)
-
-    def f64_sequence(self, values: NDArray[np.float64]) -> None:
-        self.u32(len(values))
-        if len(values):
-            self.align(8)
-            self.buffer += np.ascontiguousarray(values, dtype="<f8").tobytes()
-
-    def u8_sequence(self, data: bytes | memoryview) -> None:
-        self.u32(len(data))
-        self.buffer += data
 
     def payload(self) -> bytes:
         return bytes(self.buffer)
@@ -227,15 +214,6 @@ class CdrReader:
         self._need(5 * count, what)
         return tuple(self.string(f"{what}[{i}]") for i in range(count))
 
-    def skip_block(self, block: bytes) -> bool:
-        """Step over ``block`` when the payload holds exactly it here (4-aligned); else stay put."""
-        self.align(4)
-        end = self.pos + len(block)
-        if self.data[self.pos : end] == block:
-            self.pos = end
-            return True
-        return False
-
     def f64_tuple(self, what: str) -> tuple[float, ...]:
         """A float64 sequence as a tuple (faster than an array for a handful of values)."""
         count = self.u32(what)
@@ -246,16 +224,6 @@ class CdrReader:
         values: tuple[float, ...] = _f64_struct(self.order, count).unpack_from(self.data, self.pos)
         self.pos += 8 * count
         return values
-
-    def f64_sequence(self, what: str) -> NDArray[np.float64]:
-        count = self.u32(what)
-        if not count:
-            return np.empty(0)
-        self.align(8)
-        self._need(8 * count, what)
-        values = np.frombuffer(self.data, dtype=f"{self.order}f8", count=count, offset=self.pos)
-        self.pos += 8 * count
-        return values.astype(np.float64)
 
     def u8_sequence(self, what: str) -> memoryview:
         count = self.u32(what)

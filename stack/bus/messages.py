@@ -14,8 +14,18 @@ A command uses ``position`` only (``velocity`` and ``effort`` empty), which is h
 controllers read a JointState; ``trajectory_msgs/JointTrajectoryPoint`` would have neither a header
 (the lockstep clock pairs commands to states by stamp) nor names to check the joint order against.
 
-The sequence number and the sender's wall-clock time travel in the Zenoh attachment
+The sequence number and the sender's wall clock travel in the Zenoh attachment
 (:func:`pack_attachment`), not in the message, so the ROS 2 payload stays standard.
+
+Decoded arrays (joint positions and velocities, image pixels) are read-only NumPy views of the
+payload, or read-only copies where the layout needs reordering.
+
+Speed: every sample is decoded and checked on receipt, twice per control step, so the bus's own
+layouts take a short path. A joint state is one ``struct`` call and one sweep that compares every
+field with its lowest and highest accepted value; an image whose header bytes equal those of an
+earlier, fully checked frame of the same size is read after one comparison. Anything else (a ROS 2
+node's layout, big endian, a bad sample) goes through the field-by-field reader, which accepts
+exactly the same values and names the problem of a bad one (tests/test_bus_messages.py).
 """
 
 from __future__ import annotations
@@ -24,23 +34,16 @@ import abc
 import functools
 import json
 import math
-import operator
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, TypeVar
+from operator import le
+from typing import Any, ClassVar, Generic, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from stack.bus.cdr import (
-    ENCAPSULATION_LE,
-    CdrReader,
-    CdrWriter,
-    stamp_to_time,
-    string_sequence_block,
-    time_to_stamp,
-)
+from stack.bus.cdr import ENCAPSULATION_LE, CdrReader, CdrWriter, stamp_to_time
 from stack.bus.exceptions import MessageError, Problem
 from stack.drivers.interface import JointCommand, JointState
 from stack.robot.dh import JOINT_LIMITS, JOINT_NAMES
@@ -55,8 +58,9 @@ WIRE_JOINT_NAMES: tuple[str, ...] = (*JOINT_NAMES, *FINGER_JOINTS)
 """Joint names of every JointState on the bus, in this order."""
 
 _ARM = len(JOINT_NAMES)
-_NAMES_BLOCK = string_sequence_block(WIRE_JOINT_NAMES)
-_HALF_TRAVEL = FINGER_TRAVEL / 2
+_JOINTS = len(WIRE_JOINT_NAMES)
+_MAX_SEC = 2**31 - 1
+_MAX_NANOSEC = 999_999_999
 
 
 @dataclass(frozen=True)
@@ -83,20 +87,18 @@ class Limits:
     """Largest accepted JSON document [bytes]."""
 
     @functools.cached_property
-    def joint_bounds(self) -> tuple[float, ...]:
-        """Accepted |q| per arm joint [rad], shape (6,)."""
-        return tuple((JOINT_LIMITS + self.joint_margin).tolist())
+    def position_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(lowest, highest) accepted position per joint of WIRE_JOINT_NAMES, (8,) each [rad], fingers [m]."""
+        arm = (JOINT_LIMITS + self.joint_margin).tolist()
+        fingers = (-self.finger_margin, FINGER_TRAVEL + self.finger_margin)
+        low = (*(-q for q in arm), fingers[0], fingers[0])
+        return low, (*arm, fingers[1], fingers[1])
 
     @functools.cached_property
-    def finger_bound(self) -> float:
-        """Accepted |finger - FINGER_TRAVEL / 2| [m]."""
-        return FINGER_TRAVEL / 2 + self.finger_margin
-
-    @functools.cached_property
-    def speed_bounds(self) -> tuple[float, ...]:
-        """Accepted |dq/dt| per joint of WIRE_JOINT_NAMES, shape (8,): arm [rad/s], fingers [m/s]."""
-        arm = [v * self.joint_speed_factor for v in JOINT_VELOCITY_LIMITS]
-        return (*arm, self.max_finger_speed, self.max_finger_speed)
+    def velocity_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(lowest, highest) accepted velocity per joint of WIRE_JOINT_NAMES, (8,) each: [rad/s], [m/s]."""
+        high = (*(v * self.joint_speed_factor for v in JOINT_VELOCITY_LIMITS), *[self.max_finger_speed] * 2)
+        return tuple(-v for v in high), high
 
 
 DEFAULT_LIMITS = Limits()
@@ -112,7 +114,7 @@ def unpack_attachment(attachment: bytes | None) -> tuple[int, int] | None:
     if attachment is None or len(attachment) != _ATTACHMENT.size:
         return None
     seq, sent_ns = _ATTACHMENT.unpack(attachment)
-    return int(seq), int(sent_ns)
+    return seq, sent_ns
 
 
 _ATTACHMENT = struct.Struct("<QQ")
@@ -146,7 +148,7 @@ class CameraImage:
     @property
     def encoding(self) -> str:
         """The ROS image encoding of ``data``: ``rgb8``, ``mono8`` or ``32FC1``."""
-        return _image_encoding(self.data)
+        return _image_encoding(self.data.shape, self.data.dtype)
 
 
 @dataclass(frozen=True)
@@ -181,7 +183,8 @@ class Codec(abc.ABC, Generic[T]):
     """Turns values of one kind into one ROS 2 message type's CDR payload and back.
 
     A subclass implements ``encode`` and ``_decode``; ``decode`` adds the guarantee that nothing
-    but :class:`MessageError` comes out of a bad payload.
+    but :class:`MessageError` comes out of a bad payload. A codec with a short path for the bus's
+    own payloads overrides ``decode`` to try it first and hands anything else to this one.
     """
 
     name: ClassVar[str]
@@ -218,76 +221,128 @@ class Codec(abc.ABC, Generic[T]):
             raise MessageError(Problem.DECODE, f"{self.msgtype} does not decode: {error}") from None
 
 
-def _vector(values: NDArray[np.float64], size: int, what: str) -> NDArray[np.float64]:
+def _vector(values: Any, size: int, what: str) -> NDArray[np.float64]:
     array = np.asarray(values, dtype=np.float64)
     if array.shape != (size,):
         raise MessageError(Problem.SHAPE, f"{what} has shape {array.shape}, expected ({size},)")
     return array
 
 
-def _check_finite(values: NDArray[np.float64], what: str) -> None:
-    if not np.all(np.isfinite(values)):
-        raise MessageError(Problem.NAN, f"{what} holds NaN or infinity: {np.round(values, 4).tolist()}")
+_F64 = np.dtype(np.float64)
+_F64_LE = np.dtype("<f8")
+
+
+def _read_only(values: tuple[float, ...]) -> NDArray[np.float64]:
+    array = np.array(values, dtype=np.float64)
+    array.setflags(write=False)
+    return array
+
+
+_NO_VELOCITIES = _read_only(())
+
+
+def _within(values: tuple[Any, ...], low: tuple[Any, ...], high: tuple[Any, ...]) -> bool:
+    """Whether ``low[i] <= values[i] <= high[i]`` for every i (NaN fails every comparison)."""
+    return all(map(le, low, values)) and all(map(le, values, high))
+
+
+# Joint states and commands ---------------------------------------------------------------------
 
 
 class _JointLayout:
-    """The one fixed layout of the bus's own JointState payloads, packed and unpacked in one call.
+    """The one layout of the bus's own JointState payloads, packed and unpacked in one call.
 
     Every JointState this module writes has an empty frame id, the names of
-    :data:`WIRE_JOINT_NAMES` and no efforts, so its bytes sit at fixed offsets: a single
-    ``struct`` reads or writes all of them (about 1 µs instead of 5 field by field). Any other
-    layout, such as a ROS 2 node's with a frame id or reordered names, takes the general reader.
+    :data:`WIRE_JOINT_NAMES` and no efforts (a command no velocities either): one template whose
+    stamp and values change. One ``struct`` packs it and unpacks it as ``(encapsulation, sec,
+    nanosec, names, position x 8, [velocity count, velocity x 8,] tail)``, the constant runs as
+    ``bytes``. Any other layout, such as a ROS 2 node's with a frame id or reordered names, is
+    left to the field-by-field reader.
     """
 
+    POSITION = 4
+    """Index of the first position in the unpacked fields."""
+
     def __init__(self, velocities: bool) -> None:
-        n = len(WIRE_JOINT_NAMES)
-        fields = [("iI", 4), ("I", 4), ("x", 1), (f"{len(_NAMES_BLOCK)}s", 4), ("I", 4), (f"{n}d", 8)]
-        fields += [("I", 4), (f"{n}d", 8)] if velocities else [("I", 4)]
-        fields.append(("I", 4))
-        fmt, offset = "<4x", 0
-        for code, align in fields:
-            pad = -offset % align
-            fmt += "x" * pad + code
-            offset += pad + struct.calcsize("<" + code)
-        self.struct = struct.Struct(fmt)
+        writer = CdrWriter()
+        writer.header(0.0, "")
+        writer.string_sequence(WIRE_JOINT_NAMES)
+        writer.u32(_JOINTS)
+        writer.align(8)
+        start = len(ENCAPSULATION_LE) + 8  # after the stamp
+        constants = [bytes(writer.buffer[start:])]
+        writer.buffer += bytes(8 * _JOINTS)
+        if velocities:
+            mark = len(writer.buffer)
+            writer.u32(_JOINTS)
+            writer.align(8)
+            constants.append(bytes(writer.buffer[mark:]))
+            writer.buffer += bytes(8 * _JOINTS)
+        mark = len(writer.buffer)
+        writer.u32(0)  # effort (and a command's velocity) count
+        if not velocities:
+            writer.u32(0)
+        constants.append(bytes(writer.buffer[mark:]))
+        values = f"{_JOINTS}d"
+        self.struct = struct.Struct("<4siI" + values.join(f"{len(c)}s" for c in constants))
+        assert self.struct.size == len(writer.buffer), "joint layout template and format disagree"
+        self.constants = tuple(constants)
         self.velocities = velocities
-        self.count = n
+        self.position_offset = start + len(constants[0])
+        """Byte offset of the first position in the payload."""
+        self.velocity_offset = self.position_offset + 8 * _JOINTS + len(constants[1]) if velocities else 0
+        """Byte offset of the first velocity in the payload (0: a command has none)."""
 
-    def pack(self, sec: int, nanosec: int, positions: list[float], velocities: list[float]) -> bytes:
-        n = self.count
-        tail = (n, *velocities, 0) if self.velocities else (0, 0)
-        packed = self.struct.pack(sec, nanosec, 1, _NAMES_BLOCK, n, *positions, *tail)
-        return ENCAPSULATION_LE + packed[4:]
+    def pack(
+        self,
+        stamp: float,
+        positions: NDArray[np.float64],
+        gripper: float,
+        velocities: NDArray[np.float64] | None,
+    ) -> bytes:
+        """The payload of arm positions (6,) [rad], a gripper opening 0..1 and velocities (6,) [rad/s]."""
+        sec, nanosec = stamp_to_time(stamp)
+        finger = float(gripper) * FINGER_TRAVEL
+        # The usual float64 (6,) array goes straight to tolist; anything else is converted or named.
+        if type(positions) is not np.ndarray or positions.dtype is not _F64 or positions.shape != (_ARM,):
+            positions = _vector(positions, _ARM, "joint positions")
+        q = positions.tolist()
+        if self.velocities:
+            head, middle, tail = self.constants
+            if (
+                type(velocities) is not np.ndarray
+                or velocities.dtype is not _F64
+                or velocities.shape != (_ARM,)
+            ):
+                velocities = _vector(velocities, _ARM, "joint velocities")
+            v = velocities.tolist()
+            return self.struct.pack(
+                ENCAPSULATION_LE, sec, nanosec, head, *q, finger, finger, middle, *v, 0.0, 0.0, tail
+            )
+        head, tail = self.constants
+        return self.struct.pack(ENCAPSULATION_LE, sec, nanosec, head, *q, finger, finger, tail)
 
-    def unpack(self, payload: bytes) -> tuple[float, tuple[float, ...], tuple[float, ...]] | None:
-        """(stamp, positions, velocities) when ``payload`` has exactly this layout, else None."""
-        if len(payload) != self.struct.size or payload[1] != 1:
-            return None
-        fields = self.struct.unpack(payload)
-        n = self.count
-        if fields[2] != 1 or fields[3] != _NAMES_BLOCK or fields[4] != n or fields[-1] != 0:
-            return None
-        if self.velocities and fields[5 + n] != n:
-            return None
-        if not self.velocities and fields[5 + n] != 0:
-            return None
-        sec, nanosec = fields[0], fields[1]
-        if sec < 0 or nanosec >= 1_000_000_000:
-            return None
-        velocities = fields[6 + n : 6 + 2 * n] if self.velocities else ()
-        return time_to_stamp(sec, nanosec), fields[5 : 5 + n], velocities
+    def bounds(self, limits: Limits) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+        """Lowest and highest accepted unpacked fields: a constant's low and high are the constant."""
+        head, *rest = self.constants
+        (p_low, p_high), (v_low, v_high) = limits.position_range, limits.velocity_range
+        if self.velocities:
+            low = (ENCAPSULATION_LE, 0, 0, head, *p_low, rest[0], *v_low, rest[1])
+            high = (ENCAPSULATION_LE, _MAX_SEC, _MAX_NANOSEC, head, *p_high, rest[0], *v_high, rest[1])
+        else:
+            low = (ENCAPSULATION_LE, 0, 0, head, *p_low, rest[0])
+            high = (ENCAPSULATION_LE, _MAX_SEC, _MAX_NANOSEC, head, *p_high, rest[0])
+        return low, high
 
 
-def _read_joints(
-    payload: bytes, limits: Limits, layout: _JointLayout, *, velocities_required: bool
-) -> tuple[float, NDArray[np.float64], NDArray[np.float64], float]:
-    """(stamp, arm positions (6,), arm velocities (6,), gripper 0..1) of a JointState payload."""
-    fixed = layout.unpack(payload)
-    if fixed is not None:  # the bus's own layout: shapes and names are right by construction
-        return _checked_joints(*fixed, limits)
+def _read_joints(payload: bytes) -> tuple[float, tuple[float, ...], tuple[float, ...]]:
+    """(stamp, positions (8,), velocities (8,) or ()) of a JointState with the arm's joints, any layout.
+
+    The values are in the order of WIRE_JOINT_NAMES; shapes and names are checked, values not.
+    """
     reader = CdrReader(payload, JointStateCodec.msgtype)
     stamp, _ = reader.header()
-    names = WIRE_JOINT_NAMES if reader.skip_block(_NAMES_BLOCK) else reader.string_sequence("name")
+    names = reader.string_sequence("name")
     position = reader.f64_tuple("position")
     velocity = reader.f64_tuple("velocity")
     effort = reader.f64_tuple("effort")
@@ -295,7 +350,7 @@ def _read_joints(
     count = len(names)
     if len(position) != count:
         raise MessageError(Problem.SHAPE, f"{len(position)} positions for {count} joint names")
-    if len(velocity) not in ((count,) if velocities_required else (0, count)):
+    if len(velocity) not in (0, count):
         raise MessageError(Problem.SHAPE, f"{len(velocity)} velocities for {count} joint names")
     if len(effort) not in (0, count):
         raise MessageError(Problem.SHAPE, f"{len(effort)} efforts for {count} joint names")
@@ -307,93 +362,133 @@ def _read_joints(
         order = [names.index(name) for name in WIRE_JOINT_NAMES]
         position = tuple(position[i] for i in order)
         velocity = tuple(velocity[i] for i in order) if velocity else velocity
-    return _checked_joints(stamp, position, velocity, limits)
+    return stamp, position, velocity
 
 
-def _checked_joints(
-    stamp: float, position: tuple[float, ...], velocity: tuple[float, ...], limits: Limits
-) -> tuple[float, NDArray[np.float64], NDArray[np.float64], float]:
-    """The values, checked: |q| and |dq/dt| within the limits, fingers within their travel.
-
-    One comparison per value on the way through (NaN fails every comparison); only a failure
-    looks closer, to name NaN apart from out of range. Plain tuples: for eight values that is
-    several times faster than numpy.
-    """
-    left, right = position[_ARM], position[_ARM + 1]
-    if not (
-        all(map(operator.le, map(abs, position), limits.joint_bounds))
-        and abs(left - _HALF_TRAVEL) <= limits.finger_bound
-        and abs(right - _HALF_TRAVEL) <= limits.finger_bound
-    ):
-        if not all(map(math.isfinite, position)):
-            raise MessageError(Problem.NAN, f"joint positions hold NaN or infinity: {list(position)}")
-        if not all(map(operator.le, map(abs, position), limits.joint_bounds)):
-            raise MessageError(
-                Problem.RANGE,
-                f"joint positions {[round(q, 4) for q in position[:_ARM]]} rad exceed the ranges "
-                f"±{[round(b, 3) for b in limits.joint_bounds]}",
-            )
-        raise MessageError(Problem.RANGE, f"finger positions {left}, {right} m outside 0 .. {FINGER_TRAVEL}")
-    if velocity:
-        if not all(map(operator.le, map(abs, velocity), limits.speed_bounds)):
-            if not all(map(math.isfinite, velocity)):
-                raise MessageError(Problem.NAN, f"joint velocities hold NaN or infinity: {list(velocity)}")
-            raise MessageError(
-                Problem.RANGE, f"joint velocities {[round(v, 3) for v in velocity[:_ARM]]} rad/s implausible"
-            )
-        arm_velocity = np.array(velocity[:_ARM])
-    else:
-        arm_velocity = np.zeros(_ARM)
-    gripper = min(max((left + right) / 2.0 / FINGER_TRAVEL, 0.0), 1.0)
-    return stamp, np.array(position[:_ARM]), arm_velocity, gripper
+def _check_joints(position: tuple[float, ...], velocity: tuple[float, ...], limits: Limits) -> None:
+    """Raise naming the first bad value: NaN, a joint or finger out of range, an implausible speed."""
+    if not all(map(math.isfinite, position)):
+        raise MessageError(Problem.NAN, f"joint positions hold NaN or infinity: {list(position)}")
+    low, high = limits.position_range
+    if not _within(position[:_ARM], low[:_ARM], high[:_ARM]):
+        raise MessageError(
+            Problem.RANGE,
+            f"joint positions {[round(q, 4) for q in position[:_ARM]]} rad exceed the ranges "
+            f"±{[round(b, 3) for b in high[:_ARM]]}",
+        )
+    if not _within(position, low, high):
+        raise MessageError(
+            Problem.RANGE, f"finger positions {position[_ARM:]} m outside 0 .. {FINGER_TRAVEL} m"
+        )
+    if velocity and not _within(velocity, *limits.velocity_range):
+        if not all(map(math.isfinite, velocity)):
+            raise MessageError(Problem.NAN, f"joint velocities hold NaN or infinity: {list(velocity)}")
+        raise MessageError(
+            Problem.RANGE, f"joint velocities {[round(v, 3) for v in velocity[:_ARM]]} rad/s implausible"
+        )
 
 
-def _write_joints(
-    layout: _JointLayout, stamp: float, positions: NDArray[np.float64], gripper: float, velocities: Any
-) -> bytes:
-    finger = float(gripper) * FINGER_TRAVEL
-    arm = [*_vector(positions, _ARM, "joint positions").tolist(), finger, finger]
-    speeds = [*_vector(velocities, _ARM, "joint velocities").tolist(), 0.0, 0.0] if layout.velocities else []
-    return layout.pack(*stamp_to_time(stamp), arm, speeds)
+def _gripper(left: float, right: float) -> float:
+    """Opening 0 (closed) .. 1 (open) of the two finger positions [m]."""
+    return min(max((left + right) / 2.0 / FINGER_TRAVEL, 0.0), 1.0)
 
 
-_STATE_LAYOUT = _JointLayout(velocities=True)
-_COMMAND_LAYOUT = _JointLayout(velocities=False)
+_LEFT, _RIGHT = _JointLayout.POSITION + _ARM, _JointLayout.POSITION + _ARM + 1
+"""Where the finger positions sit in the unpacked fields of :class:`_JointLayout`."""
 
 
 @dataclass(frozen=True)
-class JointStateCodec(Codec[JointState]):
+class _JointCodec(Codec[T]):
+    """``sensor_msgs/msg/JointState`` in the bus's layout, any layout in; arrays come read-only.
+
+    A payload in the bus's own layout whose every field lies within :meth:`_JointLayout.bounds`
+    is taken at once, its arrays views of the payload; any other goes through the field-by-field
+    reader and the named checks, which accept exactly the same values.
+    """
+
+    msgtype: ClassVar[str] = "sensor_msgs/msg/JointState"
+    layout: ClassVar[_JointLayout]
+
+    @functools.cached_property
+    def _fixed(self) -> tuple[int, Any, tuple[Any, ...], tuple[Any, ...], int, int]:
+        """(payload size, unpack, lowest fields, highest fields, position and velocity offsets)."""
+        layout = self.layout
+        low, high = layout.bounds(self.limits)
+        return (
+            layout.struct.size,
+            layout.struct.unpack,
+            low,
+            high,
+            layout.position_offset,
+            layout.velocity_offset,
+        )
+
+    @abc.abstractmethod
+    def _value(
+        self, stamp: float, positions: NDArray[np.float64], velocities: NDArray[np.float64], gripper: float
+    ) -> T:
+        """The value of checked parts: arm positions (6,) [rad], velocities (6,) [rad/s] or (0,)."""
+
+    def decode(self, payload: bytes) -> T:
+        # The bus's own layout, inline: this runs for every joint state and command received.
+        size, unpack, low, high, at_positions, at_velocities = self._fixed
+        if len(payload) == size:
+            fields = unpack(payload)
+            if all(map(le, low, fields)) and all(map(le, fields, high)):
+                return self._value(
+                    (fields[1] * 1_000_000_000 + fields[2]) / 1e9,
+                    np.frombuffer(payload, _F64_LE, _ARM, at_positions),
+                    np.frombuffer(payload, _F64_LE, _ARM, at_velocities) if at_velocities else _NO_VELOCITIES,
+                    _gripper(fields[_LEFT], fields[_RIGHT]),
+                )
+        return super().decode(payload)
+
+    def _decode(self, payload: bytes) -> T:
+        stamp, position, velocity = _read_joints(payload)
+        if self.layout.velocities and not velocity:
+            raise MessageError(Problem.SHAPE, f"0 velocities for {_JOINTS} joint names")
+        _check_joints(position, velocity, self.limits)
+        return self._value(
+            stamp,
+            _read_only(position[:_ARM]),
+            _read_only(velocity[:_ARM]) if velocity else _NO_VELOCITIES,
+            _gripper(position[_ARM], position[_ARM + 1]),
+        )
+
+
+@dataclass(frozen=True)
+class JointStateCodec(_JointCodec[JointState]):
     """The arm's measured state as ``sensor_msgs/msg/JointState`` (finger velocities read 0)."""
 
     name: ClassVar[str] = "joint_state"
-    msgtype: ClassVar[str] = "sensor_msgs/msg/JointState"
+    layout: ClassVar[_JointLayout] = _JointLayout(velocities=True)
 
     def encode(self, value: JointState) -> bytes:
-        return _write_joints(_STATE_LAYOUT, value.stamp, value.positions, value.gripper, value.velocities)
+        return self.layout.pack(value.stamp, value.positions, value.gripper, value.velocities)
 
-    def _decode(self, payload: bytes) -> JointState:
-        stamp, positions, velocities, gripper = _read_joints(
-            payload, self.limits, _STATE_LAYOUT, velocities_required=True
-        )
-        return JointState(positions=positions, velocities=velocities, gripper=gripper, stamp=stamp)
+    def _value(
+        self, stamp: float, positions: NDArray[np.float64], velocities: NDArray[np.float64], gripper: float
+    ) -> JointState:
+        return JointState(positions, velocities, gripper, stamp)
 
 
 @dataclass(frozen=True)
-class JointCommandCodec(Codec[StampedJointCommand]):
+class JointCommandCodec(_JointCodec[StampedJointCommand]):
     """A position set-point as ``sensor_msgs/msg/JointState`` (positions only)."""
 
     name: ClassVar[str] = "joint_command"
-    msgtype: ClassVar[str] = "sensor_msgs/msg/JointState"
+    layout: ClassVar[_JointLayout] = _JointLayout(velocities=False)
 
     def encode(self, value: StampedJointCommand) -> bytes:
-        return _write_joints(_COMMAND_LAYOUT, value.stamp, value.positions, value.gripper, None)
+        return self.layout.pack(value.stamp, value.positions, value.gripper, None)
 
-    def _decode(self, payload: bytes) -> StampedJointCommand:
-        stamp, positions, _, gripper = _read_joints(
-            payload, self.limits, _COMMAND_LAYOUT, velocities_required=False
-        )
-        return StampedJointCommand(positions=positions, gripper=gripper, stamp=stamp)
+    def _value(
+        self, stamp: float, positions: NDArray[np.float64], velocities: NDArray[np.float64], gripper: float
+    ) -> StampedJointCommand:
+        return StampedJointCommand(positions, gripper, stamp)
 
+
+# Images ----------------------------------------------------------------------------------------
 
 _IMAGE_FORMATS: dict[str, tuple[np.dtype[Any], int]] = {
     "rgb8": (np.dtype(np.uint8), 3),
@@ -403,29 +498,35 @@ _IMAGE_FORMATS: dict[str, tuple[np.dtype[Any], int]] = {
 """ROS encoding -> (element type, channels)."""
 
 
-def _image_encoding(data: NDArray[Any]) -> str:
-    if data.dtype == np.uint8 and data.ndim == 3 and data.shape[2] == 3:
+def _image_encoding(shape: tuple[int, ...], dtype: np.dtype[Any]) -> str:
+    if dtype == np.uint8 and len(shape) == 3 and shape[2] == 3:
         return "rgb8"
-    if data.dtype == np.uint8 and data.ndim == 2:
+    if dtype == np.uint8 and len(shape) == 2:
         return "mono8"
-    if data.dtype == np.float32 and data.ndim == 2:
+    if dtype == np.float32 and len(shape) == 2:
         return "32FC1"
     raise MessageError(
         Problem.TYPE,
-        f"image of dtype {data.dtype} and shape {data.shape} has no ROS encoding here; send (H, W, 3) "
+        f"image of dtype {dtype} and shape {shape} has no ROS encoding here; send (H, W, 3) "
         "uint8 (rgb8), (H, W) uint8 (mono8) or (H, W) float32 depth [m] (32FC1)",
     )
 
 
 _IMAGE_START = struct.Struct("<xBxxiI")
-_IMAGE_FRAME = struct.Struct("<4xiII")
-_U32X2 = struct.Struct("<II")
-_U32X3 = struct.Struct("<III")
+"""Encapsulation header and stamp (sec, nanosec): the first 12 bytes of a message with a header."""
+_STAMP = struct.Struct("<iI")
 
 
 @functools.lru_cache(maxsize=64)
-def _image_head(frame_id: str, height: int, width: int, encoding: str, step: int) -> bytes:
-    """An Image payload's bytes after the stamp and before the pixels (the same for every frame)."""
+def _image_head(frame_id: str, shape: tuple[int, ...], dtype: np.dtype[Any]) -> bytes:
+    """An Image payload's bytes after the stamp and before the pixels (the same for every frame).
+
+    Raises:
+        MessageError: (``Problem.TYPE``) for pixels with no ROS encoding here.
+    """
+    encoding = _image_encoding(shape, dtype)
+    height, width = shape[:2]
+    step = width * dtype.itemsize * _IMAGE_FORMATS[encoding][1]
     writer = CdrWriter()
     writer.header(0.0, frame_id)
     writer.u32(height)
@@ -437,76 +538,91 @@ def _image_head(frame_id: str, height: int, width: int, encoding: str, step: int
     return bytes(writer.buffer[_IMAGE_START.size :])
 
 
-_ImageFields = tuple[float, str, int, int, str, int, int, "memoryview | bytes"]
+class _ImageFields(NamedTuple):
+    """An Image payload as read field by field; the pixels are ``size`` bytes from ``offset``."""
+
+    stamp: float
+    frame_id: str
+    height: int
+    width: int
+    encoding: str
+    big_endian: int
+    step: int
+    offset: int
+    size: int
 
 
-def _read_image(reader: CdrReader) -> _ImageFields:
+def _read_image(payload: bytes) -> _ImageFields:
+    reader = CdrReader(payload, ImageCodec.msgtype)
     stamp, frame_id = reader.header()
     height = reader.u32("height")
     width = reader.u32("width")
     encoding = reader.string("encoding")
     big_endian = reader.u8("is_bigendian")
     step = reader.u32("step")
-    data = reader.u8_sequence("data")
+    count = len(reader.u8_sequence("data"))
     reader.finish()
-    return stamp, frame_id, height, width, encoding, big_endian, step, data
+    return _ImageFields(stamp, frame_id, height, width, encoding, big_endian, step, reader.pos - count, count)
 
 
-def _read_image_le(payload: bytes) -> _ImageFields | None:
-    """The fields of a little-endian Image payload read at once, or None to leave it to the reader.
+class _ImageLayout(NamedTuple):
+    """What a fully checked frame's bytes 12 .. ``offset`` (all but the stamp and pixels) say."""
 
-    Any irregularity (truncation, a bad string, left-over bytes) returns None, and the field-by-
-    field reader then names the problem.
-    """
-    try:
-        sec, nanosec, size = _IMAGE_FRAME.unpack_from(payload)
-        pos = 16 + size
-        if size == 0 or payload[pos - 1] != 0 or sec < 0 or nanosec >= 1_000_000_000:
-            return None
-        frame_id = payload[16 : pos - 1].decode()
-        pos += -pos % 4
-        height, width, size = _U32X3.unpack_from(payload, pos)
-        pos += 12
-        encoding = payload[pos : pos + size - 1].decode()
-        pos += size
-        if size == 0 or payload[pos - 1] != 0:
-            return None
-        big_endian = payload[pos]
-        pos += 1
-        pos += -pos % 4
-        step, count = _U32X2.unpack_from(payload, pos)
-        pos += 8
-    except (struct.error, IndexError, UnicodeDecodeError):
-        return None
-    if not 0 <= len(payload) - pos - count <= 3:
-        return None
-    data = memoryview(payload)[pos : pos + count]
-    return time_to_stamp(sec, nanosec), frame_id, height, width, encoding, big_endian, step, data
+    head: bytes
+    offset: int
+    dtype: np.dtype[Any]
+    shape: tuple[int, ...]
+    frame_id: str
+    depth: bool
+
+
+_LAYOUTS_KEPT = 16
 
 
 @dataclass(frozen=True)
 class ImageCodec(Codec[CameraImage]):
-    """Camera frames as ``sensor_msgs/msg/Image``; decoded pixels are a read-only view of the payload."""
+    """Camera frames as ``sensor_msgs/msg/Image``; decoded pixels are a read-only view of the payload.
+
+    A camera stream's frames differ in stamp and pixels only: once a frame is fully checked, a
+    frame of the same size whose bytes between the two are the same is read without parsing.
+    """
 
     name: ClassVar[str] = "image"
     msgtype: ClassVar[str] = "sensor_msgs/msg/Image"
 
+    @functools.cached_property
+    def _layouts(self) -> dict[int, _ImageLayout]:
+        """Payload size [bytes] -> layout of the last fully checked little-endian frame of that size."""
+        return {}
+
     def encode(self, value: CameraImage) -> bytes:
         data = value.data
-        encoding = _image_encoding(data)
-        height, width = data.shape[:2]
-        step = width * data.itemsize * (3 if encoding == "rgb8" else 1)
-        head = _image_head(value.frame_id, height, width, encoding, step)
-        sec, nanosec = stamp_to_time(value.stamp)
+        head = _image_head(value.frame_id, data.shape, data.dtype)
+        start = _IMAGE_START.pack(1, *stamp_to_time(value.stamp))
         # One copy of the pixels: join writes them straight into the payload.
-        start = _IMAGE_START.pack(1, sec, nanosec)
-        return b"".join((start, head, np.ascontiguousarray(data).data.cast("B")))
+        try:
+            return b"".join((start, head, data.data))
+        except TypeError:  # not C-contiguous
+            return b"".join((start, head, np.ascontiguousarray(data).data))
+
+    def decode(self, payload: bytes) -> CameraImage:
+        # A frame like the last checked one of its size, inline: this runs for every frame received.
+        layout = self._layouts.get(len(payload))
+        if (
+            layout is not None
+            and payload.startswith(layout.head, _IMAGE_START.size)
+            and payload.startswith(ENCAPSULATION_LE)
+        ):
+            sec, nanosec = _STAMP.unpack_from(payload, len(ENCAPSULATION_LE))
+            if sec >= 0 and nanosec <= _MAX_NANOSEC:
+                pixels = np.ndarray(layout.shape, layout.dtype, payload, layout.offset)
+                if layout.depth:
+                    self._check_depth(pixels)
+                return CameraImage(pixels, (sec * 1_000_000_000 + nanosec) / 1e9, layout.frame_id)
+        return super().decode(payload)
 
     def _decode(self, payload: bytes) -> CameraImage:
-        fields = _read_image_le(payload) if payload[1:2] == b"\x01" else None
-        if fields is None:
-            fields = _read_image(CdrReader(payload, self.msgtype))
-        stamp, frame_id, height, width, encoding, big_endian, step, data = fields
+        stamp, frame_id, height, width, encoding, big_endian, step, offset, count = _read_image(payload)
         if encoding not in _IMAGE_FORMATS:
             raise MessageError(
                 Problem.TYPE,
@@ -517,84 +633,119 @@ class ImageCodec(Codec[CameraImage]):
         if not (0 < height <= side and 0 < width <= side):
             raise MessageError(Problem.SHAPE, f"image size {width}x{height} outside 1 .. {side} px")
         row = width * channels * dtype.itemsize
-        if step < row or len(data) != step * height:
+        if step < row or count != step * height:
             raise MessageError(
                 Problem.SHAPE,
                 f"{encoding} image {width}x{height} with step {step} needs {step * height} bytes "
-                f"(step >= {row}), got {len(data)}",
+                f"(step >= {row}), got {count}",
             )
         if big_endian > 1:
             raise MessageError(Problem.DECODE, f"is_bigendian is {big_endian}, expected 0 or 1")
+        shape = (height, width, 3) if channels == 3 else (height, width)
         element = dtype.newbyteorder(">" if big_endian else "<")
-        rows = np.frombuffer(data, dtype=np.uint8).reshape(height, step)[:, :row]
+        rows = np.frombuffer(payload, np.uint8, count, offset).reshape(height, step)[:, :row]
         if step != row or element != dtype:
-            pixels = np.ascontiguousarray(rows).view(element).astype(dtype)
+            pixels = np.ascontiguousarray(rows).view(element).astype(dtype).reshape(shape)
         else:
-            pixels = rows.view(dtype)
-        pixels = pixels.reshape((height, width, 3) if channels == 3 else (height, width))
+            pixels = rows.view(dtype).reshape(shape)
         if encoding == "32FC1":
-            # min and max propagate NaN and show infinities: two passes check everything.
-            low, high = float(pixels.min()), float(pixels.max())
-            if not (math.isfinite(low) and math.isfinite(high)):
-                raise MessageError(Problem.NAN, "depth image holds NaN or infinity; send metric depth [m]")
-            if low < 0.0 or high > self.limits.max_depth:
-                raise MessageError(
-                    Problem.RANGE, f"depth {low:.3f} .. {high:.3f} m outside 0 .. {self.limits.max_depth} m"
-                )
+            self._check_depth(pixels)
+        if step == row and element == dtype and payload.startswith(ENCAPSULATION_LE):
+            layouts = self._layouts
+            if len(layouts) >= _LAYOUTS_KEPT:
+                layouts.clear()
+            head = payload[_IMAGE_START.size : offset]
+            layouts[len(payload)] = _ImageLayout(head, offset, dtype, shape, frame_id, encoding == "32FC1")
         return CameraImage(data=pixels, stamp=stamp, frame_id=frame_id)
+
+    def _check_depth(self, pixels: NDArray[np.float32]) -> None:
+        # min and max propagate NaN and show infinities: two passes check everything.
+        low, high = float(pixels.min()), float(pixels.max())
+        if not (math.isfinite(low) and math.isfinite(high)):
+            raise MessageError(Problem.NAN, "depth image holds NaN or infinity; send metric depth [m]")
+        if low < 0.0 or high > self.limits.max_depth:
+            raise MessageError(
+                Problem.RANGE, f"depth {low:.3f} .. {high:.3f} m outside 0 .. {self.limits.max_depth} m"
+            )
+
+
+# Stamped vectors -------------------------------------------------------------------------------
+
+
+class _Stamped(Protocol):
+    @property
+    def stamp(self) -> float: ...
+
+    @property
+    def frame_id(self) -> str: ...
+
+
+S = TypeVar("S", bound=_Stamped)
 
 
 @dataclass(frozen=True)
-class CartesianCodec(Codec[CartesianCommand]):
+class _StampedVectorCodec(Codec[S]):
+    """A header and three float64 (``Vector3Stamped``, ``PointStamped``), finite and not too long.
+
+    A subclass names its value type (fields: the vector, ``stamp``, ``frame_id``, in this order),
+    the vector's field and the :class:`Limits` field that bounds its length.
+    """
+
+    value_type: ClassVar[type[Any]]
+    vector_field: ClassVar[str]
+    limit_field: ClassVar[str]
+    what: ClassVar[str]
+    """What the vector is, for error messages."""
+    fix: ClassVar[str]
+    """How to fix a vector that is too long."""
+
+    def encode(self, value: S) -> bytes:
+        writer = CdrWriter()
+        writer.header(value.stamp, value.frame_id)
+        writer.f64x3(_vector(getattr(value, self.vector_field), 3, self.what))
+        return writer.payload()
+
+    def _decode(self, payload: bytes) -> S:
+        reader = CdrReader(payload, self.msgtype)
+        stamp, frame_id = reader.header()
+        vector = reader.f64x3("vector")
+        reader.finish()
+        if not np.all(np.isfinite(vector)):
+            raise MessageError(Problem.NAN, f"{self.what} holds NaN or infinity: {vector.tolist()}")
+        norm, limit = math.hypot(*vector.tolist()), getattr(self.limits, self.limit_field)
+        if norm > limit:
+            raise MessageError(Problem.RANGE, f"{self.what} of {norm:.3f} m exceeds {limit} m; {self.fix}")
+        value: S = self.value_type(vector, stamp, frame_id)
+        return value
+
+
+@dataclass(frozen=True)
+class CartesianCodec(_StampedVectorCodec[CartesianCommand]):
     """The policy's TCP step as ``geometry_msgs/msg/Vector3Stamped`` [m]."""
 
     name: ClassVar[str] = "cartesian"
     msgtype: ClassVar[str] = "geometry_msgs/msg/Vector3Stamped"
-
-    def encode(self, value: CartesianCommand) -> bytes:
-        writer = CdrWriter()
-        writer.header(value.stamp, value.frame_id)
-        writer.f64x3(_vector(value.delta, 3, "Cartesian command"))
-        return writer.payload()
-
-    def _decode(self, payload: bytes) -> CartesianCommand:
-        reader = CdrReader(payload, self.msgtype)
-        stamp, frame_id = reader.header()
-        delta = reader.f64x3("vector")
-        reader.finish()
-        _check_finite(delta, "Cartesian command")
-        norm = math.hypot(*delta.tolist())
-        if norm > self.limits.max_cartesian_step:
-            raise MessageError(
-                Problem.RANGE,
-                f"Cartesian step of {norm:.3f} m exceeds {self.limits.max_cartesian_step} m; "
-                "send the step for one control period [m]",
-            )
-        return CartesianCommand(delta=delta, stamp=stamp, frame_id=frame_id)
+    value_type = CartesianCommand
+    vector_field = "delta"
+    limit_field = "max_cartesian_step"
+    what = "Cartesian command"
+    fix = "send the step for one control period [m]"
 
 
 @dataclass(frozen=True)
-class TargetCodec(Codec[TargetPosition]):
+class TargetCodec(_StampedVectorCodec[TargetPosition]):
     """The object's position as ``geometry_msgs/msg/PointStamped`` [m]."""
 
     name: ClassVar[str] = "target"
     msgtype: ClassVar[str] = "geometry_msgs/msg/PointStamped"
+    value_type = TargetPosition
+    vector_field = "position"
+    limit_field = "max_target_distance"
+    what = "target position"
+    fix = "send the object's position in the world frame [m]"
 
-    def encode(self, value: TargetPosition) -> bytes:
-        writer = CdrWriter()
-        writer.header(value.stamp, value.frame_id)
-        writer.f64x3(_vector(value.position, 3, "target position"))
-        return writer.payload()
 
-    def _decode(self, payload: bytes) -> TargetPosition:
-        reader = CdrReader(payload, self.msgtype)
-        stamp, frame_id = reader.header()
-        position = reader.f64x3("point")
-        reader.finish()
-        _check_finite(position, "target position")
-        if math.hypot(*position.tolist()) > self.limits.max_target_distance:
-            raise MessageError(Problem.RANGE, f"target {position.tolist()} m is implausibly far")
-        return TargetPosition(position=position, stamp=stamp, frame_id=frame_id)
+# Scalars and JSON ------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

@@ -131,6 +131,11 @@ class TrainConfig:
     """Folder of the run: checkpoint.pt, progress.csv, tb/ (TensorBoard), reward_curve.png."""
     resume: bool = False
     """Continue the run in ``out_dir`` from its checkpoint (same seed, same result as an unbroken run)."""
+    init_from: Path | None = None
+    """Warm start: the actor and critic start from this checkpoint's networks (its ``net`` settings must
+    match); the optimisers, the epochs and the log start afresh. For a run that goes on from another
+    with a different reward, e.g. ``hierarchical`` (which learns to approach) then ``hierarchical_once``
+    (which pays for finishing)."""
     torch_threads: int = 2
     """Threads of torch's CPU kernels during the update (full-batch steps on thousands of images)."""
     rollout_threads: int = 1
@@ -188,6 +193,7 @@ def config_to_dict(config: TrainConfig) -> dict[str, Any]:
     """``config`` as plain Python values (str, int, float, bool, None, lists, dicts) for a checkpoint."""
     data = dataclasses.asdict(config)
     data["out_dir"] = str(config.out_dir)
+    data["init_from"] = None if config.init_from is None else str(config.init_from)
     return _lists(data)
 
 
@@ -201,6 +207,8 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
             net[name] = tuple(net[name])
         values["net"] = NetworkConfig(**net)
         values["out_dir"] = Path(values["out_dir"])
+        init_from = values.get("init_from")
+        values["init_from"] = None if init_from is None else Path(init_from)
         return TrainConfig(**values)
     except (KeyError, TypeError) as error:
         raise InvalidConfig(f"stored training config does not fit TrainConfig: {error}") from error

@@ -8,7 +8,7 @@ the task is defined. One step:
 2. the QP IK turns it into a joint step ``dq`` from the measured joints ``q``, keeping the gripper
    pointing down and the TCP target inside the workspace box;
 3. the arm's servos get the set-point ``q + dq`` and the physics runs for one control period;
-4. the scene camera's frame becomes the (4, 84, 84) uint8 observation.
+4. the wrist camera's frame (or the scene camera's) becomes the (4, 84, 84) uint8 observation.
 
 The episode ends when the TCP comes within ``REACH_DISTANCE`` (1 cm) of the object's centre (the
 grasp then runs inside that step: close, lift, hold), when the TCP leaves the workspace box, or
@@ -83,13 +83,16 @@ class GraspConfig:
 
 
 HOME_TCP = (0.6, 0.0, 0.2)
-"""TCP position at reset [m]: above the workspace box's centre, 0.18 m above a cube's centre, so a
-target right below starts inside the outermost reward tier (dis <= 0.2 m)."""
+"""TCP position at reset [m]: above the workspace box's centre, 0.18 m above a cube's centre. The
+wrist camera sees the whole table area from there, and random moves from it enter the outermost
+reward tier (dis <= 0.2 m) in about a third of the episodes; from 0.3 m, in one in twenty."""
 
 
-SCENE_DEPTH_RANGE = (1.0, 2.2)
-"""z-depths [m] the depth channel spans (0..255): the scene camera sees the arm and the workspace box
-between about 1.2 and 2.0 m, so a 4 cm cube stands about 8 levels above the table."""
+DEPTH_RANGES: dict[str, tuple[float, float]] = {"wrist": (0.0, 0.5), "scene": (1.0, 2.2)}
+"""z-depths [m] the depth channel spans (0..255), per camera, when ``EnvConfig.perception`` is None.
+The wrist camera sees the table from 0.05 to about 0.45 m (2 mm a level); the scene camera sees the
+arm and the workspace box between about 1.2 and 2.0 m, so a 4 cm cube stands about 8 levels above
+the table."""
 
 
 def _default_sim() -> SimConfig:
@@ -117,8 +120,12 @@ class EnvConfig:
     """Distance the TCP may be outside the workspace box before the episode ends out of bounds [m].
     The IK keeps the TCP's target inside the box (``IkConfig.workspace``), so with the default IK the
     TCP leaves it only by tracking overshoot; ``IkConfig(workspace=None)`` lets a policy leave it."""
-    camera: str = "scene"
-    """Camera of the observation: ``scene`` (fixed, sees the whole box and the gripper) or ``wrist``."""
+    camera: str = "wrist"
+    """Camera of the observation: ``wrist`` (on the gripper, looking down past the fingers) or
+    ``scene`` (fixed beside the table). From the wrist a 4 cm cube spans 5 px at home and grows as the
+    gripper nears it; from the scene camera it spans 3-4 px wherever it is. A CNN regressing the
+    TCP-to-target vector from 8,500 frames of either (same network, 2 minutes of Adam) errs by a median
+    0.65 cm from the wrist and 2.6 cm from the scene camera, and the task asks for 1 cm."""
     render_size: int = 256
     """Side of the frame ``render()`` returns in ``rgb_array`` mode [px]."""
     sim: SimConfig = field(default_factory=_default_sim)
@@ -128,10 +135,9 @@ class EnvConfig:
     ik: IkConfig = field(default_factory=IkConfig)
     """The IK; its ``dt`` is replaced by the control period and its ``max_step`` by the longest action
     step, ``sqrt(3) * max_step_m``, so it never shortens an action."""
-    perception: PerceptionConfig = field(
-        default_factory=lambda: PerceptionConfig(depth_range=SCENE_DEPTH_RANGE)
-    )
-    """Frames to observations; ``mode`` is replaced by ``obs_mode``."""
+    perception: PerceptionConfig | None = None
+    """Frames to observations; ``mode`` is replaced by ``obs_mode``. None: the defaults with the
+    camera's depth range, ``DEPTH_RANGES[camera]``."""
     grasp: GraspConfig = field(default_factory=GraspConfig)
     """The grasp after the target is reached."""
 
@@ -150,6 +156,12 @@ class EnvConfig:
             raise InvalidConfig(f"unknown camera {self.camera!r}; choose one of {list(CAMERAS)}")
         if not (isinstance(self.render_size, int) and self.render_size >= 1):
             raise InvalidConfig(f"render_size must be a positive int [px], got {self.render_size!r}")
+
+    @property
+    def observation_perception(self) -> PerceptionConfig:
+        """The perception settings that make the observation: ``perception``, or the camera's defaults."""
+        perception = self.perception or PerceptionConfig(depth_range=DEPTH_RANGES[self.camera])
+        return dataclasses.replace(perception, mode=self.obs_mode)
 
     @property
     def control_period(self) -> float:
@@ -254,9 +266,7 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.control_period)}
         self.reward = make_reward(self.config.reward_mode)
-        self.processor = make_processor(
-            dataclasses.replace(self.config.perception, mode=self.config.obs_mode)
-        )
+        self.processor = make_processor(self.config.observation_perception)
         self.observation_space = gym.spaces.Box(0, 255, self.processor.observation_shape, np.uint8)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self.ik = IkSolver(
@@ -266,7 +276,7 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
                 max_step=math.sqrt(3.0) * self.config.max_step_m,
             )
         )
-        self.sim = SimDriver(config=self.config.sim)
+        self.sim = SimDriver(config=self.config.sim, camera_name=self.config.camera)
         self._frame_rng = np.random.default_rng(0)
         self.episode_seed = 0
         self._steps = 0

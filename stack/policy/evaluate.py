@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import cv2
 import gymnasium as gym
 import numpy as np
 import torch
@@ -109,8 +110,8 @@ class EvalConfig:
     """Draw Figure 4 and the GIF of the first successful episode (into ``out``)."""
     torch_threads: int = 1
     """Threads of torch's CPU kernels; one image per step gains nothing from more (they contend)."""
-    gif_size: int = 256
-    """Longer side of the GIF's frames [px]."""
+    gif_size: int = 512
+    """Longer side of the GIF's frames [px]: the scene camera and the observation, 256 px each."""
     gif_fps: float = 10.0
     """Frame rate of the GIF [1/s]."""
     json: bool = False
@@ -284,11 +285,14 @@ class Recorder:
         return self.episode is None
 
     def capture(self, env: gym.Env, obs: NDArray[np.uint8]) -> None:
-        """Append the scene camera's frame (``env.render()``), or the observation shown as an image."""
-        frame = env.render() if env.render_mode == "rgb_array" else None
-        if frame is None:
-            frame = observation_image(obs, self.obs_mode)
-        self.frames.append(np.asarray(frame, dtype=np.uint8))
+        """Append the scene camera's frame (``env.render()``) beside the observation the policy saw."""
+        seen = observation_image(obs, self.obs_mode)
+        if env.render_mode == "rgb_array":
+            scene = np.asarray(env.render(), dtype=np.uint8)
+            side = scene.shape[0]
+            big = np.asarray(cv2.resize(seen, (side, side), interpolation=cv2.INTER_NEAREST), np.uint8)
+            seen = np.concatenate([scene, big], axis=1)
+        self.frames.append(seen)
 
     def finish(self, episode: Episode) -> None:
         if episode.success:

@@ -483,7 +483,8 @@ def _best_section(results: ExperimentResults) -> list[str]:
                 f"Joint angles over the first successful grasp of that test{by} (the paper's Figure 4).",
             ]
         if figures.get("gif"):
-            lines += ["", f"![episode]({figures['gif']})", "", "The same episode from the scene camera."]
+            caption = "The same episode: the scene camera (left), the observation the policy acts on (right)."
+            lines += ["", f"![episode]({figures['gif']})", "", caption]
         if figures.get("note"):
             lines += ["", str(figures["note"])]
     return lines

@@ -34,7 +34,8 @@ class CheckpointPolicy:
         _, train_config = load_for_eval(checkpoint)
         self.env = env if env is not None else EnvConfig()
         self.actor = load_policy(checkpoint)
-        self.processor = make_processor(dataclasses.replace(self.env.perception, mode=train_config.obs_mode))
+        trained_env = dataclasses.replace(self.env, obs_mode=train_config.obs_mode)
+        self.processor = make_processor(trained_env.observation_perception)
         self.needs_depth = train_config.obs_mode == "rgbd"
         self._started = False
 

@@ -34,6 +34,7 @@ from stack.policy.checkpoint import (
     VERSION,
     build_actor_critic,
     check_compatible,
+    checkpoint_config,
     load_checkpoint,
     load_state,
     restore_rng,
@@ -41,7 +42,7 @@ from stack.policy.checkpoint import (
     save_checkpoint,
 )
 from stack.policy.config import TrainConfig, config_to_dict, get_preset
-from stack.policy.exceptions import PolicyError
+from stack.policy.exceptions import CheckpointError, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic
 from stack.policy.ppo import PPO, PPOBuffer
 
@@ -287,6 +288,18 @@ class Trainer:
                 f"{self.checkpoint_path} exists from an earlier run; pass --resume to continue it, or "
                 "choose another --out-dir"
             )
+        elif config.init_from is not None:
+            self._warm_start(Path(config.init_from))
+
+    def _warm_start(self, path: Path) -> None:
+        payload = load_checkpoint(path)
+        stored = checkpoint_config(payload).net
+        if stored != self.config.net:
+            raise CheckpointError(
+                f"--init-from {path}: its networks ({stored}) differ from this run's ({self.config.net}); "
+                "warm-start from a checkpoint with the same --net.* options"
+            )
+        load_state(self.ac, payload["model"], path)
 
     def _resume(self) -> None:
         payload = load_checkpoint(self.checkpoint_path)

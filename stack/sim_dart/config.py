@@ -129,14 +129,15 @@ class SceneCameraConfig:
 
 @dataclass(frozen=True)
 class WristCameraConfig:
-    """The camera on the wrist (URDF frame ``wrist_camera``), looking along the tool axis."""
+    """The camera on the wrist (URDF frame ``wrist_camera``), looking down past the fingers."""
 
     width: int = 84
     """Image width [px]."""
     height: int = 84
     """Image height [px]."""
-    fov_y: float = math.radians(70.0)
-    """Vertical field of view [rad]."""
+    fov_y: float = math.radians(115.0)
+    """Vertical field of view [rad], a wide-angle lens: from 20 cm above the table it sees the whole
+    table area, so the target is in view from the task's home pose."""
     near: float = 0.01
     """Near clip [m]."""
     far: float = 3.0

@@ -51,6 +51,8 @@ class SimDriver(ArmDriver):
     """The simulator's configuration."""
     seed: int = 0
     """Seed of the first episode, and of the seeds drawn when ``reset`` gets none."""
+    camera_name: str = "scene"
+    """Camera that ``render()`` without a name renders: ``scene`` or ``wrist``; a camera node publishes it."""
 
     def __post_init__(self) -> None:
         self._world: ArmWorld | None = None
@@ -80,13 +82,8 @@ class SimDriver(ArmDriver):
 
     def read_state(self) -> JointState:
         """Arm joint positions (6,) [rad], velocities (6,) [rad/s], gripper 0..1, simulated time [s]."""
-        world = self.world
-        return JointState(
-            positions=world.joint_positions(),
-            velocities=world.joint_velocities(),
-            gripper=world.gripper_opening(),
-            stamp=world.time,
-        )
+        positions, velocities, gripper = self.world.arm_state()
+        return JointState(positions=positions, velocities=velocities, gripper=gripper, stamp=self.world.time)
 
     def _write(self, command: JointCommand) -> None:
         self.world.set_targets(np.asarray(command.positions, dtype=float), command.gripper)
@@ -171,12 +168,12 @@ class SimDriver(ArmDriver):
                 self._renderer.set_light(self._domain.light)
         return self._renderer
 
-    def render(self, camera: str = "scene") -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-        """An image pair from camera ``name``: rgb (H, W, 3) uint8 and z-depth (H, W) float32 [m].
+    def render(self, camera: str | None = None) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """An image pair from ``camera`` (default: ``camera_name``): rgb (H, W, 3) uint8, depth (H, W) [m].
 
         Noise is added when ``RandomizationConfig.noise`` is on, drawn from the episode's seed.
         """
-        model = self.camera(camera)
+        model = self.camera(camera if camera is not None else self.camera_name)
         rgb, depth = self.renderer.render(model)
         return add_noise(rgb, depth, self.config.randomization, self._noise)
 

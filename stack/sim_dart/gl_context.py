@@ -94,6 +94,32 @@ def _select_platform(name: str) -> None:
         )
 
 
+def bare_function(function: Any, restype: Any, *argtypes: Any) -> Any:
+    """PyOpenGL's raw entry point ``function`` as a bare ctypes function ``restype(*argtypes)``.
+
+    PyOpenGL passes every array argument of its raw functions through a converter (about a
+    microsecond a call); code that calls a function every frame takes ready ``c_void_p`` pointers
+    instead. An entry point PyOpenGL resolves at its first call (most beyond GL 1.1) is resolved
+    now, so a context must be current.
+
+    Raises:
+        GLBackendError: when the driver lacks the entry point.
+    """
+    load = getattr(function, "load", None)
+    if load is not None:
+        function = load()
+        if function is None:
+            raise GLBackendError(f"the OpenGL driver lacks an entry point the renderer needs; {FIXES}")
+    address = _address(function)
+    if address is None:
+        raise GLBackendError(f"the OpenGL driver lacks an entry point the renderer needs; {FIXES}")
+    return ctypes.CFUNCTYPE(restype, *argtypes)(address)
+
+
+def _address(pointer: Any) -> int | None:
+    return ctypes.cast(pointer, ctypes.c_void_p).value
+
+
 class GLContext(abc.ABC):
     """A current OpenGL 3.3 core context with no window; drawing goes to framebuffer objects."""
 
@@ -136,9 +162,14 @@ class OSMesaContext(GLContext):
         self._buffer = arrays.GLubyteArray.zeros((1, 1, 4))
         self._gl = GL
         self._osmesa = osmesa
+        # Every frame asks for the context; one that is current already costs a cheap query only.
+        self._current = bare_function(osmesa.OSMesaGetCurrentContext, ctypes.c_void_p)
+        self._address = _address(self._context)
         self.make_current()
 
     def make_current(self) -> None:
+        if self._address is not None and self._current() == self._address:
+            return
         if not self._osmesa.OSMesaMakeCurrent(self._context, self._buffer, self._gl.GL_UNSIGNED_BYTE, 1, 1):
             raise GLBackendError("OSMesaMakeCurrent failed")
 
@@ -146,6 +177,7 @@ class OSMesaContext(GLContext):
         if self._context:
             self._osmesa.OSMesaDestroyContext(self._context)
             self._context = None
+            self._address = None
 
 
 EGL_PLATFORM_SURFACELESS_MESA = 0x31DD
@@ -204,6 +236,8 @@ class EGLContext(GLContext):
         )
         if not self._context:
             raise GLBackendError(f"EGL could not create an OpenGL 3.3 core context; {FIXES}")
+        self._current = bare_function(EGL.eglGetCurrentContext, ctypes.c_void_p)
+        self._address = _address(self._context)
         self.make_current()
 
     def _open_display(self) -> Any:
@@ -228,6 +262,8 @@ class EGLContext(GLContext):
         raise GLBackendError(f"EGL found no display (surfaceless or default); {FIXES}")
 
     def make_current(self) -> None:
+        if self._address is not None and self._current() == self._address:
+            return
         egl = self._egl
         if not egl.eglMakeCurrent(self._display, egl.EGL_NO_SURFACE, egl.EGL_NO_SURFACE, self._context):
             raise GLBackendError("eglMakeCurrent failed; the driver needs EGL_KHR_surfaceless_context")
@@ -238,6 +274,7 @@ class EGLContext(GLContext):
             egl.eglMakeCurrent(self._display, egl.EGL_NO_SURFACE, egl.EGL_NO_SURFACE, egl.EGL_NO_CONTEXT)
             egl.eglDestroyContext(self._display, self._context)
             self._context = None
+            self._address = None
 
 
 BACKENDS: dict[str, Callable[[], GLContext]] = {"osmesa": OSMesaContext, "egl": EGLContext}

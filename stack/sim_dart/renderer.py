@@ -1,7 +1,7 @@
 """An OpenGL renderer of a DART scene: RGB (uint8) and metric z-depth (float32) from a pinhole camera.
 
 Speed comes from doing the scene walk once. Every visual shape is tessellated in its body's frame
-and uploaded into one vertex buffer, grouped by body. A frame then costs one ``getWorldTransform``
+and uploaded into one vertex buffer, grouped by body. A frame then costs one world-transform read
 per moving body, one batched matrix product on the CPU, one uniform and one draw call per body,
 and two ``glReadPixels``. (A single draw indexing an array of body matrices per vertex is twice as
 slow on llvmpipe, which gathers such indexed uniforms vertex by vertex.) The fragment shader
@@ -14,8 +14,9 @@ from __future__ import annotations
 import ctypes
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
+import cv2
 import dartpy as dart
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +25,7 @@ from stack.sim_dart import meshes
 from stack.sim_dart.camera import CameraModel
 from stack.sim_dart.config import LightConfig, RendererConfig
 from stack.sim_dart.exceptions import RendererError
-from stack.sim_dart.gl_context import GLContext, create_context
+from stack.sim_dart.gl_context import GLContext, bare_function, create_context
 
 ShapeMesher = Callable[[Any, int], meshes.Mesh]
 
@@ -173,9 +174,10 @@ class _Framebuffer:
         status = gl.glCheckFramebufferStatus(gl.GL_FRAMEBUFFER)
         if status != gl.GL_FRAMEBUFFER_COMPLETE:
             raise RendererError(f"framebuffer {width}x{height} is incomplete (status {status:#x})")
-        self.rgb = np.empty((height, width, 3), dtype=np.uint8)
+        # Colour is read as RGBA, the renderbuffer's own layout, which Mesa copies without converting.
+        self.rgba = np.empty((height, width, 4), dtype=np.uint8)
         self.depth = np.empty((height, width), dtype=np.float32)
-        self.rgb_pointer = ctypes.c_void_p(self.rgb.ctypes.data)
+        self.rgba_pointer = ctypes.c_void_p(self.rgba.ctypes.data)
         self.depth_pointer = ctypes.c_void_p(self.depth.ctypes.data)
 
 
@@ -194,18 +196,36 @@ class Renderer:
         self._skeletons = list(skeletons)
         self.context: GLContext = create_context(self.config.backend)
         from OpenGL import GL
-        from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels as raw_read_pixels
-        from OpenGL.raw.GL.VERSION.GL_1_1 import glDrawElements as raw_draw_elements
-        from OpenGL.raw.GL.VERSION.GL_2_0 import glUniformMatrix4fv as raw_uniform_matrix
+        from OpenGL.raw.GL.VERSION import GL_1_0, GL_1_1, GL_2_0, GL_3_0
 
-        # The per-frame calls go to PyOpenGL's raw bindings with ready pointers: no argument wrapping.
+        # The per-frame calls go straight to the driver with ready pointers: no argument wrapping.
         self._gl = GL
-        self._read_pixels = raw_read_pixels
-        self._uniform_matrix = raw_uniform_matrix
-        self._draw = raw_draw_elements
+        uint, int_, float_, pointer = ctypes.c_uint, ctypes.c_int, ctypes.c_float, ctypes.c_void_p
+        self._bind_framebuffer = bare_function(GL_3_0.glBindFramebuffer, None, uint, uint)
+        self._viewport = bare_function(GL_1_0.glViewport, None, int_, int_, int_, int_)
+        self._clear_buffer = bare_function(GL_3_0.glClearBufferfv, None, uint, int_, pointer)
+        self._use_program = bare_function(GL_2_0.glUseProgram, None, uint)
+        self._uniform_matrix = bare_function(
+            GL_2_0.glUniformMatrix4fv, None, int_, int_, ctypes.c_ubyte, pointer
+        )
+        self._uniform3 = bare_function(GL_2_0.glUniform3f, None, int_, float_, float_, float_)
+        self._bind_vertex_array = bare_function(GL_3_0.glBindVertexArray, None, uint)
+        self._draw = bare_function(GL_1_1.glDrawElements, None, uint, int_, uint, pointer)
+        self._read_buffer = bare_function(GL_1_0.glReadBuffer, None, uint)
+        self._read_pixels = bare_function(
+            GL_1_0.glReadPixels, None, int_, int_, int_, int_, uint, uint, pointer
+        )
         self._camera: CameraModel | None = None
         self._view = np.eye(4)
         self._projection = np.eye(4, dtype=np.float32)
+        self._projection_pointer = ctypes.c_void_p(self._projection.ctypes.data)
+        self._far = np.zeros(4, dtype=np.float32)
+        self._far_pointer = ctypes.c_void_p(self._far.ctypes.data)
+        self._to_light_eye = (0.0, 0.0, 0.0)
+        self._background = np.asarray(self.config.background, dtype=np.float32)
+        self._background_pointer = ctypes.c_void_p(self._background.ctypes.data)
+        self._depth_one = np.ones(1, dtype=np.float32)
+        self._depth_one_pointer = ctypes.c_void_p(self._depth_one.ctypes.data)
         self._framebuffers: dict[tuple[int, int], _Framebuffer] = {}
         self._program = 0
         self._vao = GL.glGenVertexArrays(1)
@@ -230,7 +250,10 @@ class Renderer:
         if not self.shapes:
             raise RendererError("the skeletons hold no visual shapes to draw")
         # Bodies that no joint moves keep their transform: fetch them once, not every frame.
-        self._moving = [i for i, b in enumerate(self.bodies) if b.getNumDependentGenCoords() > 0]
+        # getTransform() is the world transform, at half getWorldTransform()'s cost in dartpy.
+        self._moving = [
+            (i, b.getTransform) for i, b in enumerate(self.bodies) if b.getNumDependentGenCoords() > 0
+        ]
         self._world_from_body = np.empty((len(self.bodies), 4, 4))
         for i, body in enumerate(self.bodies):
             self._world_from_body[i] = body.getWorldTransform().matrix()
@@ -272,6 +295,7 @@ class Renderer:
         self.light = light
         direction = -np.asarray(light.direction, dtype=float)
         self._to_light = (direction / np.linalg.norm(direction)).astype(np.float32)
+        self._camera = None  # the light in the eye frame goes with the camera's matrices
         gl.glUseProgram(self._program)
         gl.glUniform1f(self._uniforms["u_intensity"], light.intensity)
         gl.glUniform1f(self._uniforms["u_ambient"], light.ambient)
@@ -312,44 +336,52 @@ class Renderer:
         gl = self._gl
         self.context.make_current()
         world_from_body = self._world_from_body
-        for i in self._moving:
-            world_from_body[i] = self.bodies[i].getWorldTransform().matrix()
-        view, projection = self._camera_matrices(camera)
+        for i, transform in self._moving:
+            world_from_body[i] = transform().matrix()
+        view = self._camera_matrices(camera)
         np.matmul(view, world_from_body, out=self._eye_from_body, casting="same_kind")
         framebuffer = self._framebuffer(camera.width, camera.height)
-        gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, framebuffer.fbo)
-        gl.glViewport(0, 0, camera.width, camera.height)
-        gl.glClearBufferfv(gl.GL_COLOR, 0, self.config.background)
-        gl.glClearBufferfv(gl.GL_COLOR, 1, (camera.far, 0.0, 0.0, 0.0))
-        gl.glClearBufferfv(gl.GL_DEPTH, 0, (1.0,))
-        gl.glUseProgram(self._program)
+        w, h = camera.width, camera.height
+        self._bind_framebuffer(gl.GL_FRAMEBUFFER, framebuffer.fbo)
+        self._viewport(0, 0, w, h)
+        clear = self._clear_buffer
+        clear(gl.GL_COLOR, 0, self._background_pointer)
+        clear(gl.GL_COLOR, 1, self._far_pointer)
+        clear(gl.GL_DEPTH, 0, self._depth_one_pointer)
+        self._use_program(self._program)
         uniforms = self._uniforms
-        self._uniform_matrix(uniforms["u_projection"], 1, True, projection.ctypes.data_as(ctypes.c_void_p))
-        to_light = view[:3, :3] @ self._to_light  # the shader lights in the eye frame
-        gl.glUniform3f(uniforms["u_to_light"], to_light[0], to_light[1], to_light[2])
-        gl.glBindVertexArray(self._vao)
+        self._uniform_matrix(uniforms["u_projection"], 1, True, self._projection_pointer)
+        self._uniform3(uniforms["u_to_light"], *self._to_light_eye)  # the shader lights in the eye frame
+        self._bind_vertex_array(self._vao)
         location, upload, draw = uniforms["u_eye_from_body"], self._uniform_matrix, self._draw
         triangles, index_type = gl.GL_TRIANGLES, gl.GL_UNSIGNED_INT
         for pointer, (count, offset) in zip(self._matrix_pointers, self._ranges, strict=True):
             upload(location, 1, True, pointer)
             draw(triangles, count, index_type, offset)
-        w, h = camera.width, camera.height
-        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
-        self._read_pixels(0, 0, w, h, gl.GL_RGB, gl.GL_UNSIGNED_BYTE, framebuffer.rgb_pointer)
-        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT1)
+        self._read_buffer(gl.GL_COLOR_ATTACHMENT0)
+        self._read_pixels(0, 0, w, h, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, framebuffer.rgba_pointer)
+        self._read_buffer(gl.GL_COLOR_ATTACHMENT1)
         self._read_pixels(0, 0, w, h, gl.GL_RED, gl.GL_FLOAT, framebuffer.depth_pointer)
-        return framebuffer.rgb.copy(), framebuffer.depth.copy()
+        # OpenCV drops the alpha channel some 25 times faster than a strided numpy copy does.
+        rgb = cast(NDArray[np.uint8], cv2.cvtColor(framebuffer.rgba, cv2.COLOR_RGBA2RGB))
+        return rgb, framebuffer.depth.copy()
 
-    def _camera_matrices(self, camera: CameraModel) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
-        """The GL view (4, 4) and projection (4, 4) of ``camera``, kept while the same camera is used."""
+    def _camera_matrices(self, camera: CameraModel) -> NDArray[np.float64]:
+        """The GL view (4, 4) of ``camera``; its projection, far plane and eye-frame light go to buffers.
+
+        All are kept while the same camera (and light) is used.
+        """
         if self._camera is not camera:
             projection = camera.gl_projection()
             # Rows come back from glReadPixels bottom first; drawing upside down makes them top first.
             projection[1] *= -1.0
             self._camera = camera
             self._view = camera.gl_view()
-            self._projection = projection.astype(np.float32)
-        return self._view, self._projection
+            self._projection[:] = projection
+            self._far[0] = camera.far
+            to_light = self._view[:3, :3] @ self._to_light
+            self._to_light_eye = (float(to_light[0]), float(to_light[1]), float(to_light[2]))
+        return self._view
 
     def close(self) -> None:
         """Release the GL context."""

@@ -65,6 +65,22 @@ def object_height(config: ObjectConfig) -> float:
     return config.size[0] if config.shape == "sphere" else config.size[2]
 
 
+def world_transform(frame: dart.dynamics.Frame) -> NDArray[np.float64]:
+    """World pose (4, 4) of a DART frame (a body node, a shape node).
+
+    ``getTransform()`` returns the world transform as ``getWorldTransform()`` does, in less than
+    half the time through dartpy's bindings (about 2 µs against 4-6 µs).
+    """
+    return np.asarray(frame.getTransform().matrix())
+
+
+def _index(dofs: list[int]) -> slice | list[int]:
+    """An index of the entries ``dofs`` of a skeleton's vector: a slice when they are consecutive."""
+    if dofs == list(range(dofs[0], dofs[0] + len(dofs))):
+        return slice(dofs[0], dofs[0] + len(dofs))
+    return dofs
+
+
 @dataclass(frozen=True)
 class Contact:
     """One contact point of the last physics step."""
@@ -170,6 +186,8 @@ class ArmWorld:
         self.finger_joints = [self.arm.getJoint(name) for name in FINGER_JOINTS]
         self._arm_dofs = [j.getIndexInSkeleton(0) for j in self.arm_joints]
         self._finger_dofs = [j.getIndexInSkeleton(0) for j in self.finger_joints]
+        self._arm_index = _index(self._arm_dofs)
+        self._finger_index = _index(self._finger_dofs)
         for joint in (*self.arm_joints, *self.finger_joints):
             joint.setActuatorType(dart.dynamics.ActuatorType.SERVO)
             joint.setLimitEnforcement(True)
@@ -184,6 +202,9 @@ class ArmWorld:
         self.arm.setVelocityUpperLimits(np.full(dofs, UNLIMITED_VELOCITY))
         self.arm.setVelocityLowerLimits(np.full(dofs, -UNLIMITED_VELOCITY))
         self._targets = np.zeros(dofs)
+        # Buffers of the servo loop, which runs every physics step.
+        self._lower_velocity = -self._velocity_limit
+        self._commands = np.zeros(dofs)
 
         self.tcp = self.arm.getBodyNode("tcp")
         self.flange = self.arm.getBodyNode("flange")
@@ -321,28 +342,40 @@ class ArmWorld:
 
         The caller clips to the joint ranges (``ArmDriver.send`` does); the servos keep the limits.
         """
-        self._targets[self._arm_dofs] = positions
-        self._targets[self._finger_dofs] = float(np.clip(gripper, 0.0, 1.0)) * FINGER_TRAVEL
+        self._targets[self._arm_index] = positions
+        self._targets[self._finger_index] = min(max(float(gripper), 0.0), 1.0) * FINGER_TRAVEL
 
     def physics_step(self) -> None:
         """One physics step: servo commands from the set-points, then DART's step (which clears them)."""
-        q = self.arm.getPositions()
-        limit = self._velocity_limit
-        commands = np.clip(self._gain * (self._targets - q), -limit, limit)
-        # The fingers move as if linked, like a one-motor gripper: a term on their difference keeps
-        # them symmetric while both squeeze (added after the first clip, so a saturated squeeze
-        # still centres them).
-        left, right = self._finger_dofs
-        centring = self.config.physics.finger_centring_gain * (q[left] - q[right]) / 2.0
-        commands[left] -= centring
-        commands[right] += centring
-        self.arm.setCommands(np.clip(commands, -limit, limit, out=commands))
-        self.world.step()
+        self.step(1)
 
     def step(self, steps: int | None = None) -> None:
-        """Physics for one control period (or ``steps`` physics steps)."""
+        """Physics for one control period (or ``steps`` physics steps).
+
+        Before every physics step the servo commands are set from the set-points: the velocity
+        ``Kp (q* - q)``, clipped to the URDF's speed limits.
+        """
+        # The loop body runs once per physics step (250 times per simulated second): its names are
+        # bound once, and the commands are computed in place into one buffer.
+        get_positions, set_commands, world_step = self.arm.getPositions, self.arm.setCommands, self.world.step
+        gain, targets, commands = self._gain, self._targets, self._commands
+        low, high = self._lower_velocity, self._velocity_limit
+        left, right = self._finger_dofs
+        left_limit, right_limit = high.item(left), high.item(right)
+        centring_gain = self.config.physics.finger_centring_gain
+        subtract, multiply, maximum, minimum = np.subtract, np.multiply, np.maximum, np.minimum
         for _ in range(self.config.physics.steps_per_control if steps is None else steps):
-            self.physics_step()
+            q = get_positions()
+            multiply(gain, subtract(targets, q, out=commands), out=commands)
+            minimum(maximum(commands, low, out=commands), high, out=commands)
+            # The fingers move as if linked, like a one-motor gripper: a term on their difference
+            # keeps them symmetric while both squeeze (added after the clip, and clipped again, so
+            # a saturated squeeze still centres them). Two numbers: plain floats are quicker.
+            centring = centring_gain * (q.item(left) - q.item(right)) / 2.0
+            commands[left] = min(max(commands.item(left) - centring, -left_limit), left_limit)
+            commands[right] = min(max(commands.item(right) + centring, -right_limit), right_limit)
+            set_commands(commands)
+            world_step()
 
     # Read-outs --------------------------------------------------------------------------------------
 
@@ -353,35 +386,44 @@ class ArmWorld:
 
     def joint_positions(self) -> NDArray[np.float64]:
         """Arm joint positions (6,) [rad]."""
-        return np.asarray(self.arm.getPositions(), dtype=float)[self._arm_dofs]
+        return self.arm.getPositions()[self._arm_index]
 
     def joint_velocities(self) -> NDArray[np.float64]:
         """Arm joint velocities (6,) [rad/s]."""
-        return np.asarray(self.arm.getVelocities(), dtype=float)[self._arm_dofs]
+        return self.arm.getVelocities()[self._arm_index]
 
     def finger_positions(self) -> NDArray[np.float64]:
         """Finger openings (2,) [m]."""
-        return np.asarray(self.arm.getPositions(), dtype=float)[self._finger_dofs]
+        return self.arm.getPositions()[self._finger_index]
 
     def gripper_opening(self) -> float:
-        """Gripper opening 0 closed .. 1 open."""
-        return float(np.mean(self.finger_positions()) / FINGER_TRAVEL)
+        """Gripper opening 0 closed .. 1 open (the mean of the fingers' openings)."""
+        return self._opening(self.arm.getPositions())
+
+    def _opening(self, q: NDArray[np.float64]) -> float:
+        left, right = self._finger_dofs
+        return (q.item(left) + q.item(right)) / 2.0 / FINGER_TRAVEL
+
+    def arm_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """Arm joint positions (6,) [rad], velocities (6,) [rad/s] and the gripper opening 0 .. 1, at once."""
+        q = self.arm.getPositions()
+        return q[self._arm_index], self.arm.getVelocities()[self._arm_index], self._opening(q)
 
     def tcp_pose(self) -> NDArray[np.float64]:
         """World pose of the TCP (4, 4)."""
-        return np.asarray(self.tcp.getWorldTransform().matrix())
+        return world_transform(self.tcp)
 
     def flange_pose(self) -> NDArray[np.float64]:
         """World pose of the flange (4, 4)."""
-        return np.asarray(self.flange.getWorldTransform().matrix())
+        return world_transform(self.flange)
 
     def wrist_camera_pose(self) -> NDArray[np.float64]:
         """World pose of the wrist camera frame (4, 4); it looks along its z axis."""
-        return np.asarray(self.wrist_camera.getWorldTransform().matrix())
+        return world_transform(self.wrist_camera)
 
     def object_pose(self) -> NDArray[np.float64]:
         """World pose of the object's centre (4, 4)."""
-        return np.asarray(self.object_body.getWorldTransform().matrix())
+        return world_transform(self.object_body)
 
     def contacts(self) -> tuple[Contact, ...]:
         """Contacts found in the last physics step."""
