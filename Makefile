@@ -24,6 +24,7 @@ bench:
 	$(PY) bench/ik.py
 	$(PY) bench/render.py
 	$(PY) bench/env.py
+	$(PY) bench/observation.py
 	$(PY) bench/bus.py
 	$(PY) bench/train.py
 	$(PY) bench/rsi.py

@@ -1,7 +1,7 @@
-"""The shipped policy: small, trained on the task, and runs the held-out grasp test reproducibly.
+"""The shipped policy: small, trained on the task, reproducible, and it grasps.
 
-How many of the held-out episodes it grasps is measured by ``python -m stack.policy.evaluate``
-and reported in ``docs/results/``; this file checks what must hold for any shipped policy.
+``python -m stack.policy.evaluate`` measures the same on other held-out episodes and
+``docs/results/`` reports it.
 """
 
 from stack.policy.checkpoint import load_checkpoint
@@ -26,3 +26,10 @@ def test_shipped_policy_runs_the_held_out_test_reproducibly():
     assert len(first) == 5
     assert [(e.seed, e.steps, e.success) for e in first] == [(e.seed, e.steps, e.success) for e in again]
     assert all(1 <= e.steps <= 50 for e in first)
+
+
+def test_shipped_policy_grasps_at_least_45_of_50_held_out_episodes():
+    config = EvalConfig(trials=(50,), seed=TEST_SEED, out=None, figures=False, progress=False)
+    summary = evaluate(config).summary("policy", 50)
+    print(f"shipped policy: {summary.successes}/50 grasps on held-out seed {TEST_SEED}")
+    assert summary.successes >= 45

@@ -123,9 +123,9 @@ class EnvConfig:
     camera: str = "wrist"
     """Camera of the observation: ``wrist`` (on the gripper, looking down past the fingers) or
     ``scene`` (fixed beside the table). From the wrist a 4 cm cube spans 5 px at home and grows as the
-    gripper nears it; from the scene camera it spans 3-4 px wherever it is. A CNN regressing the
-    TCP-to-target vector from 8,500 frames of either (same network, 2 minutes of Adam) errs by a median
-    0.65 cm from the wrist and 2.6 cm from the scene camera, and the task asks for 1 cm."""
+    gripper nears it; from the scene camera it spans 3-4 px wherever it is. The policy's CNN fitted to
+    the TCP-to-target vector (``bench/observation.py``, same data size and time) errs by a median
+    2.2 cm from the wrist's frames and 4.9 cm from the scene camera's, and the task asks for 1 cm."""
     render_size: int = 256
     """Side of the frame ``render()`` returns in ``rgb_array`` mode [px]."""
     sim: SimConfig = field(default_factory=_default_sim)
