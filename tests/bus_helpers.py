@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import zenoh
 
 from stack.bus.launch import free_endpoint
+from stack.bus.node import Node
 from stack.bus.session import BusConfig
 
 
@@ -37,3 +41,18 @@ def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float = 10.0)
         return wait_until(lambda: getattr(publisher.matching_status, "matching", False), timeout)
     finally:
         publisher.undeclare()
+
+
+@contextmanager
+def running(node: Any, client: Node, duration: float = 60.0) -> Iterator[None]:
+    """Run ``node`` (a worker with ``run(duration)``, ``stop()``, ``close()``) in a thread for the block;
+    then stop and close it, and close ``client``."""
+    thread = threading.Thread(target=node.run, kwargs={"duration": duration})
+    thread.start()
+    try:
+        yield
+    finally:
+        node.stop()
+        thread.join(10)
+        node.close()
+        client.close()

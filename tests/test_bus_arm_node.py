@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -13,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 from bus_fakes import HOME, FakeArm, FakeCameraArm, FakeTask
-from bus_helpers import hub_and_peer, wait_for_subscriber, wait_until
+from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
 
 from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode
 from stack.bus.exceptions import BusError, Problem, ServiceError
@@ -58,17 +57,10 @@ def running_arm(
     client.subscribe(keys.events, EVENT, lambda s: harness.events.append(s.value))
     client.subscribe(keys.joint_states, JOINT_STATE, lambda s: harness.states.append(s.value))
     client.subscribe(keys.camera_image, IMAGE, lambda s: harness.images.append(s.value.stamp))
-    thread = threading.Thread(target=arm.run, kwargs={"duration": 60.0})
-    thread.start()
-    try:
+    with running(arm, client):
         assert wait_for_subscriber(client.session, keys.cmd_joint)
         assert wait_until(lambda: harness.states)
         yield harness
-    finally:
-        arm.stop()
-        thread.join(10)
-        arm.close()
-        client.close()
 
 
 def stream(harness: Harness, q: np.ndarray, seconds: float, period: float = 0.02) -> None:

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 from bus_fakes import HOME, FakeArm
-from bus_helpers import hub_and_peer, wait_for_subscriber, wait_until
+from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
 
 from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode
 from stack.bus.exceptions import Problem
@@ -33,15 +33,8 @@ def ik_and_client(controller: Any, config: IkNodeConfig | None = None) -> Iterat
     hub, peer = hub_and_peer()
     ik = IkNode(controller, config, hub)
     client = Node("client", peer)
-    thread = threading.Thread(target=ik.run, kwargs={"duration": 60.0})
-    thread.start()
-    try:
+    with running(ik, client):
         yield ik, client
-    finally:
-        ik.stop()
-        thread.join(10)
-        ik.close()
-        client.close()
 
 
 def shift(state: JointState, command: CartesianCommand) -> np.ndarray:

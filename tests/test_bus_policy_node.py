@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
-from bus_helpers import hub_and_peer, wait_for_subscriber, wait_until
+from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
 
 from stack.bus.messages import CARTESIAN, EVENT, IMAGE, CameraImage, CartesianCommand
 from stack.bus.node import Node
@@ -35,15 +34,8 @@ def policy_and_client(policy: Any, config: PolicyNodeConfig) -> Iterator[tuple[P
     hub, peer = hub_and_peer()
     node = PolicyNode(policy, config, hub)
     client = Node("client", peer)
-    thread = threading.Thread(target=node.run, kwargs={"duration": 60.0})
-    thread.start()
-    try:
+    with running(node, client):
         yield node, client
-    finally:
-        node.stop()
-        thread.join(10)
-        node.close()
-        client.close()
 
 
 def frame(value: int, stamp: float) -> CameraImage:

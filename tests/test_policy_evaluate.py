@@ -1,13 +1,12 @@
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import point_env
 import pytest
+from cli_helpers import run_module
 from PIL import Image
 
 from stack.policy import evaluate as evaluate_module
@@ -28,8 +27,6 @@ from stack.policy.evaluate import (
 from stack.policy.exceptions import CheckpointError, PolicyError
 from stack.policy.train import epoch_seeds, train
 
-TESTS = Path(__file__).resolve().parent
-ROOT = TESTS.parent
 ENV = "point_env:PointTarget-v0"
 
 
@@ -81,15 +78,7 @@ class Away:
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)])}
-    return subprocess.run(
-        [sys.executable, "-m", "stack.policy.evaluate", *args],
-        cwd=ROOT,
-        env=environ,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_module("stack.policy.evaluate", *args, timeout=timeout)
 
 
 @pytest.fixture(scope="module")

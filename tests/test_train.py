@@ -1,9 +1,7 @@
 import csv
 import dataclasses
-import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 from typing import get_args
 
@@ -11,6 +9,7 @@ import numpy as np
 import point_env
 import pytest
 import torch
+from cli_helpers import run_module
 
 from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint
 from stack.policy.config import PRESETS, PPOConfig, PresetName, TrainConfig
@@ -18,8 +17,6 @@ from stack.policy.exceptions import CheckpointError, InvalidConfig, PolicyError
 from stack.policy.networks import OBS_SHAPE
 from stack.policy.train import LOG_FIELDS, TIME_FIELDS, main, parse_args, train
 
-TESTS = Path(__file__).resolve().parent
-ROOT = TESTS.parent
 ENV = "point_env:PointTarget-v0"
 KILLABLE = "point_env:PointTargetKilled-v0"
 
@@ -39,15 +36,7 @@ def _config(out: Path, **kwargs) -> TrainConfig:
 
 
 def _cli(*args: str, env: dict[str, str] | None = None, timeout: float = 240) -> subprocess.CompletedProcess:
-    environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)]), **(env or {})}
-    return subprocess.run(
-        [sys.executable, "-m", "stack.policy.train", *args],
-        cwd=ROOT,
-        env=environ,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_module("stack.policy.train", *args, env=env, timeout=timeout)
 
 
 @pytest.fixture(scope="module")
