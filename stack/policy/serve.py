@@ -20,7 +20,6 @@ from stack.bus.node import add_run_arguments, configure_logging
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
 from stack.perception import make_processor
-from stack.policy.checkpoint import load_policy
 from stack.policy.env import EnvConfig
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, load_for_eval
 
@@ -31,9 +30,8 @@ class CheckpointPolicy:
     def __init__(self, checkpoint: Path, env: EnvConfig | None = None) -> None:
         # One image per call: a second thread costs more than it saves, many times more when busy.
         torch.set_num_threads(1)
-        _, train_config = load_for_eval(checkpoint)
+        self.actor, train_config = load_for_eval(checkpoint)
         self.env = env if env is not None else EnvConfig()
-        self.actor = load_policy(checkpoint)
         trained_env = dataclasses.replace(self.env, obs_mode=train_config.obs_mode)
         self.processor = make_processor(trained_env.observation_perception)
         self.needs_depth = train_config.obs_mode == "rgbd"
