@@ -8,14 +8,18 @@ answers), three ways, each with one publisher and one subscriber per direction d
   checks it (the drop-on-invalid path) and hands it to a callback that puts it back the same
   way; the sender's ``Node.subscribe`` decodes and checks the answer.
 - "framed": the same Zenoh calls as "ours" (the project's publishers, QoS, encoding and
-  attachment, the attachment read on receipt) with the payload bytes as they are: what the
-  Zenoh framing costs apart from the codec and the node's callback wrapper.
+  attachment, the attachment read on receipt, which "ours" reads only when a handler asks for
+  ``seq`` or ``sent_ns``) with the payload bytes as they are: what the Zenoh framing costs apart
+  from the codec and the node's callback wrapper.
 - "raw": bare zenoh-python as in its z_ping/z_pong, the same payload bytes and QoS, except that
   the answering side, like any receiver of the bytes, reads them (``to_bytes``) before it puts
   them back.
 
 The modes alternate in blocks of ``--block`` round trips, in a different order every round, so
-that changing machine load hits them alike; median and p99 over all blocks.
+that changing machine load hits them alike; median and p99 over all blocks. The overhead is
+ours' median over raw's median, minus 1; "paired" is the median over rounds of the same ratio
+taken per round, between blocks run side by side, which drifts less when the machine's load
+changes during the run.
 
 Also measured: one-way throughput (samples/s received and decoded in ``--seconds``), the codec
 alone against rosbags' serializer, and the closed loop's achievable rate: the arm, IK and policy
@@ -238,24 +242,36 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
-def measure_rtt(pinger: Pinger, case: Case, rounds: int, block: int) -> dict[str, list[float]]:
-    """Round trips [µs] per mode, alternating blocks, the order rotated every round."""
-    times: dict[str, list[float]] = {mode: [] for mode in MODES}
+def measure_rtt(pinger: Pinger, case: Case, rounds: int, block: int) -> dict[str, list[list[float]]]:
+    """Round trips [µs] per mode and round, alternating blocks, the order rotated every round."""
+    times: dict[str, list[list[float]]] = {mode: [] for mode in MODES}
     lost = dict.fromkeys(MODES, 0)
     for r in range(rounds):
         order = MODES[r % len(MODES) :] + MODES[: r % len(MODES)]
         for mode in order if r % 2 == 0 else order[::-1]:
-            for _ in range(block // 10):  # warm the path after switching
+            for _ in range(max(5, block // 10)):  # warm the path after switching
                 pinger.round_trip(case, mode)
+            samples: list[float] = []
             for _ in range(block):
                 rtt = pinger.round_trip(case, mode)
                 if rtt is None:
                     lost[mode] += 1
                 else:
-                    times[mode].append(rtt * 1e6)
+                    samples.append(rtt * 1e6)
+            times[mode].append(samples)
     if any(lost.values()):
         print(f"warning: {case.name}: lost answers {lost}", file=sys.stderr)
     return times
+
+
+def paired_overhead(ours: list[list[float]], raw: list[list[float]]) -> float:
+    """Median over rounds of ours' median / raw's median - 1: each ratio from blocks run side by side.
+
+    Less sensitive than the ratio of the pooled medians to a machine whose load changes during the
+    run; both are reported.
+    """
+    ratios = [statistics.median(a) / statistics.median(b) for a, b in zip(ours, raw, strict=True) if a and b]
+    return statistics.median(ratios) - 1
 
 
 def measure_throughput(pinger: Pinger, case: Case, seconds: float) -> dict[str, float]:
@@ -412,8 +428,8 @@ def _arm_status(watcher: Node) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
-    parser.add_argument("--rounds", type=int, default=10, help="alternating blocks per mode and case")
-    parser.add_argument("--block", type=int, default=200, help="round trips per block")
+    parser.add_argument("--rounds", type=int, default=20, help="alternating blocks per mode and case")
+    parser.add_argument("--block", type=int, default=100, help="round trips per block")
     parser.add_argument("--seconds", type=float, default=1.5, help="duration of each throughput run [s]")
     parser.add_argument("--loop-seconds", type=float, default=5.0, help="duration of each loop run [s]")
     parser.add_argument("--loop-hz", type=float, default=50.0, help="requested rate of the realtime loop")
@@ -443,15 +459,17 @@ def main() -> None:
     try:
         pinger.wait_ready()
         for case in CASES.values():
-            times = measure_rtt(pinger, case, args.rounds, args.block)
+            rounds = measure_rtt(pinger, case, args.rounds, args.block)
             size = len(pinger.payloads[case.name])
             for mode, prefix in (("ours", ""), ("framed", "framed_"), ("raw", "raw_")):
-                result[f"{prefix}{case.name}_rtt_median_us"] = statistics.median(times[mode])
-                result[f"{prefix}{case.name}_rtt_p99_us"] = percentile(times[mode], 99)
+                times = [rtt for block in rounds[mode] for rtt in block]
+                result[f"{prefix}{case.name}_rtt_median_us"] = statistics.median(times)
+                result[f"{prefix}{case.name}_rtt_p99_us"] = percentile(times, 99)
             result[f"{case.name}_bytes"] = size
             result[f"{case.name}_overhead"] = (
                 result[f"{case.name}_rtt_median_us"] / result[f"raw_{case.name}_rtt_median_us"] - 1
             )
+            result[f"{case.name}_overhead_paired"] = paired_overhead(rounds["ours"], rounds["raw"])
         for case in CASES.values():
             rates = measure_throughput(pinger, case, args.seconds)
             result[f"{case.name}_throughput_hz"] = rates["ours"]
@@ -481,7 +499,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(result))
         return
-    columns = ("ours med", "framed med", "raw med", "ours p99", "raw p99", "overhead")
+    columns = ("ours med", "framed med", "raw med", "ours p99", "raw p99", "overhead", "paired")
     print(f"{'round trip [µs]':<22} " + " ".join(f"{c:>10}" for c in columns) + f" {'bytes':>7}")
     for name in CASES:
         figures = [
@@ -492,7 +510,8 @@ def main() -> None:
         print(
             f"{name:<22} "
             + " ".join(f"{x:>10.1f}" for x in figures)
-            + f" {result[f'{name}_overhead']:>+10.1%} {result[f'{name}_bytes']:>7}"
+            + f" {result[f'{name}_overhead']:>+10.1%} {result[f'{name}_overhead_paired']:>+10.1%}"
+            + f" {result[f'{name}_bytes']:>7}"
         )
     print(f"\n{'throughput [1/s]':<22} {'ours':>9} {'raw':>9}")
     for name in CASES:

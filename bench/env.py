@@ -11,9 +11,13 @@ Measured side by side in one run: ``--rounds`` rounds, each timing every contend
 medians over the rounds. The ratio to PyBullet is the median of the rounds' own ratios (the two
 contenders of one round ran seconds apart, under the same load). Beside wall-clock rates come
 rates per second of the process's CPU time (``*_per_cpu_s``), which a busy machine disturbs far
-less: a process that waits for a core uses no CPU time meanwhile. The 2-env vector is gymnasium's
-``AsyncVectorEnv`` (one process per env, same-step autoreset as in training) and counts env steps
-(two per vector step). The breakdown of our step is measured
+less: a process that waits for a core uses no CPU time meanwhile. The 2-env vector is
+``stack.policy.vector.make_vector_env`` as training makes it (``InlineVectorEnv``: env 0 steps in
+this process while env 1 steps in a worker; same-step autoreset; only the ``is_success`` info entry
+passed on), beside gymnasium's ``AsyncVectorEnv`` (a worker process per env, observations through
+shared memory, the same autoreset and info); both count env steps (two per vector step).
+``vector_parent_cpu_ms`` is this process's CPU time per vector step of ``AsyncVectorEnv``, spent
+while its workers wait. The breakdown of our step is measured
 inside real steps under the same random actions: each part's median time per step [ms], and
 ``rest_ms``, the env's own code between them (action check, outcome, reward, info).
 
@@ -52,8 +56,11 @@ import gymnasium as gym
 
 import stack
 from stack.policy.env import ArmGraspEnv
+from stack.policy.vector import InlineVectorEnv, KeepInfoFactory, make_vector_env
 
 Stepper = Callable[[], None]
+TRAINING_INFO_KEYS = ("is_success",)
+"""The ``info`` entries training reads from a vector env (``info["final_info"]["is_success"]``)."""
 
 
 def rate(step: Stepper, seconds: float, per_call: int = 1) -> tuple[float, float]:
@@ -89,11 +96,27 @@ def make_env() -> gym.Env:
 
 
 def ours_vector(seed: int, n: int = 2) -> tuple[Stepper, Callable[[], None]]:
-    # As training makes it (``stack.policy.train.VectorEnvs``): an env that ends resets within the
-    # same step, so every vector step is n env steps, as every call of ``ours_single`` is one.
+    # As training makes it (``stack.policy.vector.make_vector_env``, with the one info entry training
+    # reads): an env that ends resets within the same step, so every vector step is n env steps, as
+    # every call of ``ours_single`` is one.
+    envs = make_vector_env(make_env, n, info_keys=TRAINING_INFO_KEYS, context="forkserver")
+    return _vector_stepper(envs, seed, n)
+
+
+def gymnasium_vector(seed: int, n: int = 2) -> tuple[Stepper, Callable[[], None]]:
+    # Gymnasium's own: a worker process per env, the same autoreset and info entry as training's.
     envs = gym.vector.AsyncVectorEnv(
-        [make_env] * n, context="forkserver", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+        [KeepInfoFactory(make_env, TRAINING_INFO_KEYS)] * n,
+        shared_memory=True,
+        context="forkserver",
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
+    return _vector_stepper(envs, seed, n)
+
+
+def _vector_stepper(
+    envs: InlineVectorEnv | gym.vector.AsyncVectorEnv, seed: int, n: int
+) -> tuple[Stepper, Callable[[], None]]:
     envs.reset(seed=[seed + i for i in range(n)])
     rng = np.random.default_rng(seed)
 
@@ -195,6 +218,7 @@ def main() -> None:
         "env_steps_per_s": (ours_single, 1),
         "pybullet_kukacam84_steps_per_s": (pybullet_kukacam, 1),
         "env_steps_per_s_2_vector": (ours_vector, 2),
+        "gymnasium_async_steps_per_s_2_vector": (gymnasium_vector, 2),
     }
     built = {name: (make(args.seed), per_call) for name, (make, per_call) in contenders.items()}
     rates: dict[str, list[float]] = {name: [] for name in contenders}
@@ -218,6 +242,11 @@ def main() -> None:
     for name in (ours, peer):
         result[name.replace("_per_s", "_per_cpu_s")] = float(np.median(cpu_rates[name]))
     result["ratio_vs_pybullet_kukacam84_cpu"] = float(np.median(np.divide(cpu_rates[ours], cpu_rates[peer])))
+    result["gymnasium_async_2_scaling"] = float(
+        np.median(np.divide(rates["gymnasium_async_steps_per_s_2_vector"], rates[ours]))
+    )
+    vector = "gymnasium_async_steps_per_s_2_vector"
+    result["vector_parent_cpu_ms"] = float(np.median(np.divide(2e3, cpu_rates[vector])))
     result["breakdown"] = breakdown(args.seed)
     result["rounds"] = {name: [round(v, 1) for v in values] for name, values in rates.items()}
     result["machine"] = {
@@ -237,7 +266,11 @@ def main() -> None:
         f"{result['pybullet_kukacam84_steps_per_cpu_s']:.1f}, "
         f"{result['ratio_vs_pybullet_kukacam84_cpu']:.1f} x"
     )
-    print(f"2-env vector / 1 env: {result['vector_2_scaling']:.2f} x")
+    print(
+        f"2-env vector / 1 env: {result['vector_2_scaling']:.2f} x; gymnasium's AsyncVectorEnv "
+        f"{result['gymnasium_async_2_scaling']:.2f} x (its parent's CPU "
+        f"{result['vector_parent_cpu_ms']:.3f} ms per vector step)"
+    )
     print(
         "our step's parts [ms, median]: " + ", ".join(f"{k} {v:.3f}" for k, v in result["breakdown"].items())
     )

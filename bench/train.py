@@ -5,13 +5,16 @@ with the same torch thread count: ours with the paper's preset (full-batch 80 + 
 of 4000, early stop on KL) and with the ``minibatch`` preset (10 + 10 passes of minibatches of 500),
 SB3 with its PPO defaults (2048 steps per rollout, 10 epochs of minibatches of 64, one NatureCNN
 shared by actor and critic). Throughput is env steps per second of wall time, updates included.
+Ours runs in its default update precision (``auto``: bf16 autocast where oneDNN has it) and, for
+comparison in the same run, in float32.
 
 The paper's schedule runs every image through a network about 100 times per epoch (the policy
 steps before the KL stop plus 80 value steps); SB3's defaults run each image 10 times through a
 larger network. The ratio therefore depends on how the env's own step time compares with these.
 
 Before that, it times one full-batch gradient step (forward, backward, Adam) of the critic on 4000
-images for three CNN sizes, the measurement behind ``NetworkConfig``'s default channels, and
+images for three CNN sizes in float32 and bf16, the measurement behind ``NetworkConfig``'s default
+channels, and
 projects the paper's whole schedule (50 epochs of 4000 steps) from the measured epochs.
 
 The env is ``stack/ArmGrasp-v0`` when it is registered (``--env auto``, the default) or a dummy
@@ -42,9 +45,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import stack  # noqa: F401 (registers stack/ArmGrasp-v0 where the env exists)
-from stack.policy.config import NetworkConfig, TrainConfig, get_preset
+from stack.policy.config import NetworkConfig, Precision, TrainConfig, get_preset
 from stack.policy.networks import OBS_SHAPE, ActorCritic, preprocess
-from stack.policy.ppo import PPO
+from stack.policy.ppo import PPO, update_dtype
 from stack.policy.train import train, tune_allocator
 
 ARM_ENV = "stack/ArmGrasp-v0"
@@ -78,14 +81,14 @@ class DummyImageEnv(gym.Env):
         return self.np_random.integers(0, 256, size=OBS_SHAPE, dtype=np.uint8)
 
 
-def time_full_batch_step(cfg: NetworkConfig, batch: int, repeats: int) -> float:
+def time_full_batch_step(cfg: NetworkConfig, batch: int, repeats: int, precision: Precision) -> float:
     """Median wall time [s] of one critic step (forward, backward, Adam) on ``batch`` images."""
     ac = ActorCritic(cfg=cfg)
-    ppo = PPO(ac, TrainConfig().ppo)
+    ppo = PPO(ac, dataclasses.replace(TrainConfig().ppo, precision=precision))
     obs = torch.randint(
         0, 256, (batch, *OBS_SHAPE), dtype=torch.uint8, generator=torch.Generator().manual_seed(0)
     )
-    x = preprocess(obs)
+    x = preprocess(obs, dtype=ppo.dtype)
     ret = torch.zeros(batch)
     times = []
     for _ in range(repeats + 1):
@@ -98,13 +101,22 @@ def time_full_batch_step(cfg: NetworkConfig, batch: int, repeats: int) -> float:
 
 
 def run_ours(
-    env_id: str, make_env: Any, steps: int, seed: int, threads: int, num_envs: int, preset: str
+    env_id: str,
+    make_env: Any,
+    steps: int,
+    seed: int,
+    threads: int,
+    num_envs: int,
+    preset: str,
+    precision: Precision = "auto",
 ) -> dict[str, Any]:
-    """Our trainer with ``preset``, ``steps`` env steps (whole epochs of 4000)."""
+    """Our trainer with ``preset`` in ``precision``, ``steps`` env steps (whole epochs of 4000)."""
     epochs = max(1, steps // PAPER_STEPS)
     with tempfile.TemporaryDirectory() as out:
+        preset_config = get_preset(preset)
         config = dataclasses.replace(
-            get_preset(preset),
+            preset_config,
+            ppo=dataclasses.replace(preset_config.ppo, precision=precision),
             env_id=env_id,
             seed=seed,
             epochs=epochs,
@@ -172,14 +184,25 @@ def main() -> int:
 
     log = sys.stderr if args.json else sys.stdout
     step_times = {}
+    precisions: tuple[Precision, ...] = ("float32", "bfloat16")
     for name, cfg in SIZES.items():
-        step_times[name] = time_full_batch_step(cfg, PAPER_STEPS, args.repeats)
-        print(
-            f"full-batch step on {PAPER_STEPS} images, {name:6s} {cfg.channels}: {step_times[name]:.3f} s",
-            file=log,
-        )
+        for precision in precisions:
+            key = name if precision == "float32" else f"{name}_bf16"
+            step_times[key] = time_full_batch_step(cfg, PAPER_STEPS, args.repeats, precision)
+            print(
+                f"full-batch step on {PAPER_STEPS} images, {name:6s} {cfg.channels} {precision:8s}: "
+                f"{step_times[key]:.3f} s",
+                file=log,
+            )
+    auto = "bfloat16" if update_dtype("auto") == torch.bfloat16 else "float32"
     ours = run_ours(env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "paper")
-    print(f"ours (paper): {ours['steps_per_s']:.1f} steps/s", file=log)
+    print(f"ours (paper, {auto}): {ours['steps_per_s']:.1f} steps/s", file=log)
+    ours32 = ours
+    if auto != "float32":
+        ours32 = run_ours(
+            env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "paper", "float32"
+        )
+        print(f"ours (paper, float32): {ours32['steps_per_s']:.1f} steps/s", file=log)
     minibatch = run_ours(env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "minibatch")
     print(f"ours (minibatch): {minibatch['steps_per_s']:.1f} steps/s", file=log)
     sb3 = run_sb3(make_env, args.steps, args.seed, args.threads, args.num_envs)
@@ -187,7 +210,8 @@ def main() -> int:
 
     # The paper's schedule: 50 epochs as measured, and the worst case where KL never stops early.
     projected_min = PAPER_EPOCHS * ours["epoch_s"] / 60
-    worst_min = PAPER_EPOCHS * (ours["rollout_s_per_epoch"] + 160 * step_times["ours"]) / 60
+    step_key = "ours_bf16" if auto == "bfloat16" else "ours"
+    worst_min = PAPER_EPOCHS * (ours["rollout_s_per_epoch"] + 160 * step_times[step_key]) / 60
     result = {
         "env": env_id,
         "steps": ours["steps"],
@@ -196,6 +220,10 @@ def main() -> int:
         "ours_steps_per_s": ours["steps_per_s"],
         "sb3_steps_per_s": sb3["steps_per_s"],
         "ratio_ours_over_sb3": ours["steps_per_s"] / sb3["steps_per_s"],
+        "update_precision": auto,
+        "ours_float32_steps_per_s": ours32["steps_per_s"],
+        "ratio_ours_float32_over_sb3": ours32["steps_per_s"] / sb3["steps_per_s"],
+        "ours_float32_update_s_per_epoch": ours32["update_s_per_epoch"],
         "ours_minibatch_steps_per_s": minibatch["steps_per_s"],
         "ratio_ours_minibatch_over_sb3": minibatch["steps_per_s"] / sb3["steps_per_s"],
         "ours_rollout_s_per_epoch": ours["rollout_s_per_epoch"],
@@ -213,7 +241,9 @@ def main() -> int:
     print()
     print(f"env: {env_id}, {ours['steps']} steps each, {args.num_envs} env(s), {args.threads} torch threads")
     print(f"{'trainer':34s} {'steps/s':>9s}")
-    print(f"{'ours (paper preset, full batch)':34s} {ours['steps_per_s']:9.1f}")
+    print(f"{'ours (paper preset, ' + auto + ')':34s} {ours['steps_per_s']:9.1f}")
+    if ours32 is not ours:
+        print(f"{'ours (paper preset, float32)':34s} {ours32['steps_per_s']:9.1f}")
     print(f"{'ours (minibatch preset)':34s} {minibatch['steps_per_s']:9.1f}")
     print(f"{'SB3 PPO CnnPolicy (defaults)':34s} {sb3['steps_per_s']:9.1f}")
     print(f"ratio ours / SB3: {result['ratio_ours_over_sb3']:.2f}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from typing import Any
@@ -441,6 +442,42 @@ def test_decoded_joint_arrays_are_read_only_on_every_path() -> None:
                 array[0] = 1.0
     # A decoded value goes out again unchanged (the IK node re-publishes what it read).
     assert m.JOINT_STATE.encode(m.JOINT_STATE.decode(own)) == own
+
+
+def test_values_from_the_short_paths_are_the_constructed_values() -> None:
+    """The short decode paths fill the frozen dataclasses directly: the same fields, still frozen."""
+    q, v = np.linspace(-1.0, 1.0, 6), np.linspace(0.5, -0.5, 6)
+    pixels = np.arange(4 * 3 * 3, dtype=np.uint8).reshape(4, 3, 3)
+    images = m.ImageCodec()
+    images.decode(images.encode(m.CameraImage(pixels, 1.0, "cam")))  # checked once: next is short
+    state, command = JointState(q, v, 1.0, 2.5), m.StampedJointCommand(q, 0.0, 2.5)
+    image = m.CameraImage(pixels, 2.5, "cam")
+    cases: list[tuple[Any, Any]] = [
+        (m.JOINT_STATE.decode(m.JOINT_STATE.encode(state)), state),
+        (m.JOINT_COMMAND.decode(m.JOINT_COMMAND.encode(command)), command),
+        (images.decode(images.encode(image)), image),
+    ]
+    for decoded, expected in cases:
+        assert type(decoded) is type(expected)
+        assert vars(decoded).keys() == vars(expected).keys()
+        for name, value in vars(expected).items():
+            np.testing.assert_array_equal(getattr(decoded, name), value)
+        assert repr(decoded) == repr(expected)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            decoded.stamp = 0.0
+        assert dataclasses.replace(decoded, stamp=3.0).stamp == 3.0
+
+
+def test_joint_arrays_of_any_layout_encode_as_rosbags_does() -> None:
+    """Strided views, big-endian and float32 arrays, sequences: the bytes of their float64 values."""
+    q, v = np.linspace(-1.0, 1.0, 12)[::2], np.linspace(0.5, -0.5, 12)[1::2]
+    inputs: list[tuple[Any, Any]] = [(q, v), (q.astype(">f8"), v.astype(np.float32)), (list(q), tuple(v))]
+    for positions, velocities in inputs:
+        speeds = np.asarray(velocities, np.float64)
+        expected = ros_bytes(ros_joint_state(1.5, q, 0.25, speeds), m.JointStateCodec.msgtype)
+        assert m.JOINT_STATE.encode(JointState(positions, velocities, 0.25, 1.5)) == expected
+        expected = ros_bytes(ros_joint_state(1.5, q, 0.25, None), m.JointCommandCodec.msgtype)
+        assert m.JOINT_COMMAND.encode(m.StampedJointCommand(positions, 0.25, 1.5)) == expected
 
 
 def test_a_camera_stream_is_checked_on_every_frame() -> None:

@@ -39,6 +39,22 @@ def test_valid_samples_arrive_with_sequence_numbers_and_send_times(pair) -> None
     assert got[0].key == talker.keys.cmd_cartesian
 
 
+def test_samples_without_our_attachment_have_no_sequence_number(pair) -> None:
+    talker, listener = pair
+    got: list[Received[float]] = []
+    key = talker.keys.cmd_gripper
+    listener.subscribe(key, GRIPPER, got.append)
+    assert wait_for_subscriber(talker.session, key)
+    talker.session.put(key, GRIPPER.encode(0.5))
+    talker.session.put(key, GRIPPER.encode(0.75), attachment=b"not ours")
+    assert wait_until(lambda: len(got) == 2)
+    assert [(r.key, r.value, r.seq, r.sent_ns) for r in got] == [
+        (key, 0.5, None, None),
+        (key, 0.75, None, None),
+    ]
+    assert "seq=None" in repr(got[0])
+
+
 def test_bad_samples_are_dropped_counted_and_logged(pair, caplog) -> None:
     talker, listener = pair
     got: list[float] = []

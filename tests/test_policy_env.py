@@ -11,8 +11,15 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import stack
-from stack.policy.env import ArmGraspEnv, EnvConfig, EpisodeError, InvalidAction, check_action
-from stack.policy.exceptions import PolicyError
+from stack.policy.env import (
+    ArmGraspEnv,
+    EnvConfig,
+    EpisodeError,
+    InvalidAction,
+    check_action,
+)
+from stack.policy.exceptions import InvalidConfig, PolicyError
+from stack.policy.vector import KeepInfo, make_vector_env
 
 
 @pytest.fixture(scope="module")
@@ -229,6 +236,39 @@ def test_async_vector_env_with_two_processes():
     assert ended.all()
     envs.close()
     single.close()
+
+
+def test_make_vector_env_steps_as_the_single_env_with_only_the_named_info():
+    envs = make_vector_env(make_sparse, 2, info_keys=("is_success",), context="forkserver")
+    obs, infos = envs.reset(seed=[21, 22])
+    single = ArmGraspEnv(reward_mode="sparse")
+    actions = [np.array([0.5, -0.3, 0.2], np.float32)] * 3
+    expected = play(single, 21, actions)
+    np.testing.assert_array_equal(obs[0], expected[0][0])
+    assert set(infos) == {"is_success", "_is_success"}
+    for step, action in enumerate(actions, start=1):
+        obs, rewards, terminated, truncated, infos = envs.step(np.stack([action, -action]))
+        assert truncated[0] == expected[step][3]
+        np.testing.assert_array_equal(obs[0], expected[step][0])
+        assert rewards[0] == expected[step][1] and terminated[0] == expected[step][2]
+        assert set(infos) == {"is_success", "_is_success"}
+    envs.close()
+    single.close()
+
+
+def test_keep_info_passes_on_the_named_entries_the_env_gives():
+    kept = KeepInfo(ArmGraspEnv(), ("is_success", "speed"))
+    _, info = kept.reset(seed=0)
+    assert set(info) == {"is_success"}
+    _, _, _, _, info = kept.step(np.zeros(3, np.float32))
+    assert set(info) == {"is_success"}
+    kept.close()
+
+
+@pytest.mark.parametrize("num_envs", [0, -1, 1.5])
+def test_make_vector_env_refuses_a_bad_number_of_envs(num_envs):
+    with pytest.raises(InvalidConfig, match="num_envs"):
+        make_vector_env(make_sparse, num_envs)
 
 
 FORKED_VECTOR_ENV = """

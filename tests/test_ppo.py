@@ -7,7 +7,7 @@ import torch
 from stack.policy.config import PPOConfig
 from stack.policy.exceptions import InvalidConfig, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic, preprocess
-from stack.policy.ppo import PPO, Batch, PPOBuffer, discount_cumsum
+from stack.policy.ppo import PPO, Batch, PPOBuffer, discount_cumsum, update_dtype
 
 # A hand-computed trajectory: gamma = 0.9, lambda = 0.5, rewards (1, 0, 2), values (0.5, 1.0, 1.5).
 # TD residuals d_t = r_t + gamma * V_{t+1} - V_t with V_3 = last_val; A_t = d_t + gamma * lambda * A_{t+1}.
@@ -100,7 +100,9 @@ def _setup(**ppo_kwargs) -> tuple[ActorCritic, PPO, Batch]:
     act, _, logp = ac.step(obs, generator)
     adv = torch.where(torch.arange(N) % 2 == 0, 1.0, -1.0)
     ret = torch.randn(N, generator=generator)
-    return ac, PPO(ac, PPOConfig(**ppo_kwargs)), Batch(obs=obs, act=act, ret=ret, adv=adv, logp=logp)
+    # float32 unless a test names another precision: these tests check the arithmetic itself.
+    cfg = PPOConfig(**{"precision": "float32", **ppo_kwargs})
+    return ac, PPO(ac, cfg), Batch(obs=obs, act=act, ret=ret, adv=adv, logp=logp)
 
 
 def _logp(ac: ActorCritic, batch: Batch) -> torch.Tensor:
@@ -244,8 +246,47 @@ def test_minibatch_updates_take_passes_over_shuffled_minibatches_reproducibly():
     assert all(torch.equal(a, b) for a, b in zip(*params, strict=True))
 
 
+def test_bf16_losses_track_the_float32_ones():
+    ac, ppo32, batch = _setup()
+    ppo16 = PPO(ac, PPOConfig(precision="bfloat16"))
+    with torch.no_grad():
+        ac.pi.log_std.add_(0.3)
+    x32, x16 = preprocess(batch.obs), preprocess(batch.obs, dtype=torch.bfloat16)
+    assert x16.dtype == torch.bfloat16
+    torch.testing.assert_close(x16.float(), x32, rtol=4e-3, atol=0)
+    loss32, kl32, _ = ppo32.loss_pi(x32, batch.act, batch.adv, batch.logp)
+    loss16, kl16, _ = ppo16.loss_pi(x16, batch.act, batch.adv, batch.logp)
+    assert loss16.dtype == torch.float32
+    assert loss16.item() == pytest.approx(loss32.item(), abs=0.01)
+    assert kl16 == pytest.approx(kl32, abs=0.01)
+    v32, v16 = ppo32.loss_v(x32, batch.ret), ppo16.loss_v(x16, batch.ret)
+    assert v16.dtype == torch.float32
+    assert v16.item() == pytest.approx(v32.item(), rel=0.02)
+
+
+def test_bf16_steps_move_both_objectives_the_right_way():
+    ac, ppo, batch = _setup(
+        train_pi_iters=1, train_v_iters=40, target_kl=1e9, pi_lr=1e-3, precision="bfloat16"
+    )
+    assert ppo.dtype == torch.bfloat16
+    before = _surrogate(ac, batch, 0.2)
+    stats = ppo.update(batch)
+    assert _surrogate(ac, batch, 0.2) > before
+    assert all(p.dtype == torch.float32 for p in ac.parameters())
+    loss_after = (ac.value(batch.obs) - batch.ret).pow(2).mean().item()
+    assert loss_after < 0.7 * stats.loss_v
+
+
+def test_precision_auto_resolves_to_a_real_format():
+    assert update_dtype("auto") in (torch.bfloat16, torch.float32)
+    assert update_dtype("float32") == torch.float32
+    assert update_dtype("bfloat16") == torch.bfloat16
+
+
 def test_bad_ppo_config_is_refused():
     with pytest.raises(InvalidConfig, match="gamma"):
         PPOConfig(gamma=1.5)
     with pytest.raises(InvalidConfig, match="minibatch_size"):
         PPOConfig(minibatch_size=0)
+    with pytest.raises(InvalidConfig, match="precision"):
+        PPOConfig(precision="float16")  # type: ignore[arg-type]

@@ -134,6 +134,28 @@ def test_every_frame_is_its_own_array(driver: SimDriver) -> None:
     assert np.any(other_depth != depth)
 
 
+def test_the_draw_order_and_the_shared_draws_leave_every_frame_as_it_was(driver: SimDriver) -> None:
+    world = driver.world
+    plain = Renderer([world.arm, world.scene, world.object], RendererConfig(draw_first=()))
+    names = [body.getName() for body in driver.renderer.bodies]
+    assert names.index("table") < names.index("floor") < names.index("pedestal")
+    # The scene's three static bodies, all at the world origin, share one draw in either order.
+    assert len(driver.renderer._draws) == len(plain._draws) == len(plain.bodies) - 2
+    rng = np.random.default_rng(3)
+    q = world.joint_positions()
+    try:
+        for _ in range(4):
+            driver.send(JointCommand(q + rng.uniform(-0.15, 0.15, 6), float(rng.uniform())))
+            driver.step()
+            for camera in ("wrist", "scene"):
+                model = driver.camera(camera)
+                for got, want in zip(driver.renderer.render(model), plain.render(model), strict=True):
+                    np.testing.assert_array_equal(got, want)
+    finally:
+        plain.close()
+        driver.send(JointCommand(q, 1.0))
+
+
 def test_renderers_in_one_process_take_turns_with_their_own_contexts() -> None:
     """Each renderer makes its own GL context current; interleaved frames match each one's own."""
     with SimDriver(seed=3) as first, SimDriver(seed=4) as second:

@@ -114,3 +114,25 @@ def test_camera_module_imports_without_dart_or_opengl() -> None:
     code = "import sys, stack.sim_dart.camera; print('dartpy' in sys.modules, 'OpenGL' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_moved_to_keeps_the_intrinsics_and_takes_a_read_only_copy_of_the_pose(camera: CameraModel) -> None:
+    pose = look_at((0.3, 0.2, 0.9), (0.6, 0.0, 0.0))
+    moved = camera.moved_to(pose)
+    checked = camera.with_pose(pose)
+    assert (moved.width, moved.height, moved.fx, moved.fy, moved.cx, moved.cy, moved.near, moved.far) == (
+        checked.width,
+        checked.height,
+        checked.fx,
+        checked.fy,
+        checked.cx,
+        checked.cy,
+        checked.near,
+        checked.far,
+    )
+    np.testing.assert_array_equal(moved.gl_view(), checked.gl_view())
+    np.testing.assert_array_equal(moved.gl_projection(), camera.gl_projection())
+    pose[0, 3] = 5.0
+    assert moved.world_from_camera[0, 3] == 0.3 and not moved.world_from_camera.flags.writeable
+    with pytest.raises(SimConfigError, match="shape"):
+        camera.moved_to(np.eye(3))

@@ -60,6 +60,7 @@ def test_paper_preset_is_the_papers_schedule():
         "train_pi_iters": 80,
         "train_v_iters": 80,
         "minibatch_size": None,
+        "precision": "auto",  # the number format, not a hyperparameter of the paper
     }
     assert not config.net.shared_trunk
     assert config == TrainConfig()
@@ -201,6 +202,20 @@ def test_a_mismatched_resume_is_refused_naming_the_fields(trained, tmp_path, cap
     status = main(["--env-id", ENV, "--out-dir", str(trained), "--resume", "--seed", "2", "--no-progress"])
     assert status == 2
     assert "belongs to another run" in capsys.readouterr().err
+
+
+def test_a_checkpoint_from_before_the_precision_option_resumes_as_float32(trained, tmp_path):
+    out = tmp_path / "old"
+    out.mkdir()
+    payload = load_checkpoint(trained / "checkpoint.pt")
+    del payload["config"]["ppo"]["precision"]
+    save_checkpoint(out / "checkpoint.pt", payload)
+    bfloat16, float32 = (
+        PPOConfig(train_pi_iters=5, train_v_iters=5, precision=p) for p in ("bfloat16", "float32")
+    )
+    with pytest.raises(CheckpointError, match=r"ppo.precision = 'float32' in the checkpoint, 'bfloat16' now"):
+        train(_config(out, resume=True, epochs=2, ppo=bfloat16))
+    assert len(train(_config(out, resume=True, epochs=2, ppo=float32)).rows) == 2
 
 
 def test_starting_over_an_existing_run_or_resuming_nothing_is_refused(trained, tmp_path):

@@ -20,12 +20,15 @@ The sequence number and the sender's wall clock travel in the Zenoh attachment
 Decoded arrays (joint positions and velocities, image pixels) are read-only NumPy views of the
 payload, or read-only copies where the layout needs reordering.
 
-Speed: every sample is decoded and checked on receipt, twice per control step, so the bus's own
-layouts take a short path. A joint state is one ``struct`` call and one sweep that compares every
-field with its lowest and highest accepted value; an image whose header bytes equal those of an
-earlier, fully checked frame of the same size is read after one comparison. Anything else (a ROS 2
-node's layout, big endian, a bad sample) goes through the field-by-field reader, which accepts
-exactly the same values and names the problem of a bad one (tests/test_bus_messages.py).
+Speed: every sample is encoded, decoded and checked twice per control step, on a busy machine
+where what counts is how little Python runs per sample, so the bus's own layouts take a short
+path. A joint state is written as one join of its constant byte runs and its arrays, and read with
+one ``struct`` call and one sweep that compares every field with its lowest and highest accepted
+value; an image whose header bytes equal those of an earlier, fully checked frame of the same size
+is read after one comparison. Decoded values are filled in without the frozen dataclasses'
+``__init__``. Anything else (a ROS 2 node's layout, big endian, a bad sample) goes through the
+field-by-field reader, which accepts exactly the same values and names the problem of a bad one
+(tests/test_bus_messages.py).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import functools
 import json
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from operator import le
 from typing import Any, ClassVar, Generic, NamedTuple, Protocol, TypeVar
@@ -60,6 +63,7 @@ WIRE_JOINT_NAMES: tuple[str, ...] = (*JOINT_NAMES, *FINGER_JOINTS)
 _ARM = len(JOINT_NAMES)
 _JOINTS = len(WIRE_JOINT_NAMES)
 _MAX_SEC = 2**31 - 1
+_MAX_STAMP = float(_MAX_SEC)
 _MAX_NANOSEC = 999_999_999
 
 
@@ -104,20 +108,21 @@ class Limits:
 DEFAULT_LIMITS = Limits()
 
 
+ATTACHMENT = struct.Struct("<QQ")
+"""Layout of the Zenoh attachment of a sample: sequence number, sender's wall clock [ns]."""
+
+
 def pack_attachment(seq: int, sent_ns: int) -> bytes:
     """The Zenoh attachment of a sample: sequence number and sender's wall clock [ns], 16 bytes."""
-    return _ATTACHMENT.pack(seq, sent_ns)
+    return ATTACHMENT.pack(seq, sent_ns)
 
 
 def unpack_attachment(attachment: bytes | None) -> tuple[int, int] | None:
     """(seq, sent_ns) from an attachment, or None when absent or not ours."""
-    if attachment is None or len(attachment) != _ATTACHMENT.size:
+    if attachment is None or len(attachment) != ATTACHMENT.size:
         return None
-    seq, sent_ns = _ATTACHMENT.unpack(attachment)
+    seq, sent_ns = ATTACHMENT.unpack(attachment)
     return seq, sent_ns
-
-
-_ATTACHMENT = struct.Struct("<QQ")
 
 
 # Values ----------------------------------------------------------------------------------------
@@ -228,7 +233,6 @@ def _vector(values: Any, size: int, what: str) -> NDArray[np.float64]:
     return array
 
 
-_F64 = np.dtype(np.float64)
 _F64_LE = np.dtype("<f8")
 
 
@@ -239,6 +243,13 @@ def _read_only(values: tuple[float, ...]) -> NDArray[np.float64]:
 
 
 _NO_VELOCITIES = _read_only(())
+_frombuffer = np.frombuffer
+_new = object.__new__
+_PACK_FINGERS = struct.Struct("<2d").pack
+_STILL_FINGERS = bytes(16)
+"""The two finger velocities of a joint state, 0.0 each."""
+_join: Callable[[Iterable[Any]], bytes] = b"".join
+"""Joins bytes and C-contiguous arrays (their buffers) into one payload, one copy of each part."""
 
 
 def _within(values: tuple[Any, ...], low: tuple[Any, ...], high: tuple[Any, ...]) -> bool:
@@ -250,14 +261,14 @@ def _within(values: tuple[Any, ...], low: tuple[Any, ...], high: tuple[Any, ...]
 
 
 class _JointLayout:
-    """The one layout of the bus's own JointState payloads, packed and unpacked in one call.
+    """The one layout of the bus's own JointState payloads, written in one join, read in one call.
 
     Every JointState this module writes has an empty frame id, the names of
     :data:`WIRE_JOINT_NAMES` and no efforts (a command no velocities either): one template whose
-    stamp and values change. One ``struct`` packs it and unpacks it as ``(encapsulation, sec,
-    nanosec, names, position x 8, [velocity count, velocity x 8,] tail)``, the constant runs as
-    ``bytes``. Any other layout, such as a ROS 2 node's with a frame id or reordered names, is
-    left to the field-by-field reader.
+    stamp and values change. The codecs write it by joining :attr:`constants` with the stamp and
+    the values; one ``struct`` unpacks it as ``(encapsulation, sec, nanosec, names, position x 8,
+    [velocity count, velocity x 8,] tail)``, the constant runs as ``bytes``. Any other layout, such
+    as a ROS 2 node's with a frame id or reordered names, is left to the field-by-field reader.
     """
 
     POSITION = 4
@@ -287,40 +298,12 @@ class _JointLayout:
         self.struct = struct.Struct("<4siI" + values.join(f"{len(c)}s" for c in constants))
         assert self.struct.size == len(writer.buffer), "joint layout template and format disagree"
         self.constants = tuple(constants)
+        """The constant runs: after the stamp, [after the positions,] after the last values."""
         self.velocities = velocities
         self.position_offset = start + len(constants[0])
         """Byte offset of the first position in the payload."""
         self.velocity_offset = self.position_offset + 8 * _JOINTS + len(constants[1]) if velocities else 0
         """Byte offset of the first velocity in the payload (0: a command has none)."""
-
-    def pack(
-        self,
-        stamp: float,
-        positions: NDArray[np.float64],
-        gripper: float,
-        velocities: NDArray[np.float64] | None,
-    ) -> bytes:
-        """The payload of arm positions (6,) [rad], a gripper opening 0..1 and velocities (6,) [rad/s]."""
-        sec, nanosec = stamp_to_time(stamp)
-        finger = float(gripper) * FINGER_TRAVEL
-        # The usual float64 (6,) array goes straight to tolist; anything else is converted or named.
-        if type(positions) is not np.ndarray or positions.dtype is not _F64 or positions.shape != (_ARM,):
-            positions = _vector(positions, _ARM, "joint positions")
-        q = positions.tolist()
-        if self.velocities:
-            head, middle, tail = self.constants
-            if (
-                type(velocities) is not np.ndarray
-                or velocities.dtype is not _F64
-                or velocities.shape != (_ARM,)
-            ):
-                velocities = _vector(velocities, _ARM, "joint velocities")
-            v = velocities.tolist()
-            return self.struct.pack(
-                ENCAPSULATION_LE, sec, nanosec, head, *q, finger, finger, middle, *v, 0.0, 0.0, tail
-            )
-        head, tail = self.constants
-        return self.struct.pack(ENCAPSULATION_LE, sec, nanosec, head, *q, finger, finger, tail)
 
     def bounds(self, limits: Limits) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         """Lowest and highest accepted unpacked fields: a constant's low and high are the constant."""
@@ -390,7 +373,28 @@ def _check_joints(position: tuple[float, ...], velocity: tuple[float, ...], limi
 
 def _gripper(left: float, right: float) -> float:
     """Opening 0 (closed) .. 1 (open) of the two finger positions [m]."""
-    return min(max((left + right) / 2.0 / FINGER_TRAVEL, 0.0), 1.0)
+    opening = (left + right) / 2.0 / FINGER_TRAVEL
+    # min(max(opening, 0.0), 1.0), as the joint codecs' short paths write it inline.
+    return 0.0 if opening < 0.0 else 1.0 if opening > 1.0 else opening
+
+
+_PACK_START = struct.Struct("<4siI").pack
+
+
+def _joint_start(stamp: float) -> bytes:
+    """The first 12 bytes of a joint payload: encapsulation header and stamp (sec, nanosec).
+
+    Raises:
+        MessageError: for a stamp that is not a time (see ``stamp_to_time``).
+    """
+    if 0.0 <= stamp < _MAX_STAMP:  # stamp_to_time's common case, inline
+        return _PACK_START(ENCAPSULATION_LE, *divmod(round(stamp * 1e9), 1_000_000_000))
+    return _PACK_START(ENCAPSULATION_LE, *stamp_to_time(stamp))
+
+
+def _arm_vector(values: Any, what: str) -> NDArray[np.float64]:
+    """``values`` as a little-endian float64 (6,) array; raises MessageError for another shape."""
+    return _vector(values, _ARM, what).astype(_F64_LE, copy=False)
 
 
 _LEFT, _RIGHT = _JointLayout.POSITION + _ARM, _JointLayout.POSITION + _ARM + 1
@@ -429,20 +433,6 @@ class _JointCodec(Codec[T]):
     ) -> T:
         """The value of checked parts: arm positions (6,) [rad], velocities (6,) [rad/s] or (0,)."""
 
-    def decode(self, payload: bytes) -> T:
-        # The bus's own layout, inline: this runs for every joint state and command received.
-        size, unpack, low, high, at_positions, at_velocities = self._fixed
-        if len(payload) == size:
-            fields = unpack(payload)
-            if all(map(le, low, fields)) and all(map(le, fields, high)):
-                return self._value(
-                    (fields[1] * 1_000_000_000 + fields[2]) / 1e9,
-                    np.frombuffer(payload, _F64_LE, _ARM, at_positions),
-                    np.frombuffer(payload, _F64_LE, _ARM, at_velocities) if at_velocities else _NO_VELOCITIES,
-                    _gripper(fields[_LEFT], fields[_RIGHT]),
-                )
-        return super().decode(payload)
-
     def _decode(self, payload: bytes) -> T:
         stamp, position, velocity = _read_joints(payload)
         if self.layout.velocities and not velocity:
@@ -464,7 +454,46 @@ class JointStateCodec(_JointCodec[JointState]):
     layout: ClassVar[_JointLayout] = _JointLayout(velocities=True)
 
     def encode(self, value: JointState) -> bytes:
-        return self.layout.pack(value.stamp, value.positions, value.gripper, value.velocities)
+        # The bus's own layout, one join: this runs for every joint state sent.
+        start = _joint_start(value.stamp)
+        finger = float(value.gripper) * FINGER_TRAVEL
+        positions, velocities = value.positions, value.velocities
+        # The usual little-endian float64 (6,) arrays are joined in as they are (their bytes are
+        # the IEEE bits that struct's "<d" writes); anything else is converted or named.
+        if type(positions) is not np.ndarray or positions.dtype is not _F64_LE or positions.shape != (_ARM,):
+            positions = _arm_vector(positions, "joint positions")
+        if (
+            type(velocities) is not np.ndarray
+            or velocities.dtype is not _F64_LE
+            or velocities.shape != (_ARM,)
+        ):
+            velocities = _arm_vector(velocities, "joint velocities")
+        head, middle, tail = self.layout.constants
+        fingers = _PACK_FINGERS(finger, finger)
+        try:
+            return _join((start, head, positions, fingers, middle, velocities, _STILL_FINGERS, tail))
+        except TypeError:  # an array that is not C-contiguous
+            positions, velocities = np.ascontiguousarray(positions), np.ascontiguousarray(velocities)
+            return _join((start, head, positions, fingers, middle, velocities, _STILL_FINGERS, tail))
+
+    def decode(self, payload: bytes) -> JointState:
+        # The bus's own layout, inline: this runs for every joint state received. The value is
+        # filled in directly: the frozen dataclass's __init__, one object.__setattr__ per field,
+        # would take a third of the decode (tests/test_bus_messages.py checks the result's fields).
+        size, unpack, low, high, at_positions, at_velocities = self._fixed
+        if len(payload) == size:
+            fields = unpack(payload)
+            if all(map(le, low, fields)) and all(map(le, fields, high)):
+                state = _new(JointState)
+                values = state.__dict__
+                values["positions"] = _frombuffer(payload, _F64_LE, _ARM, at_positions)
+                values["velocities"] = _frombuffer(payload, _F64_LE, _ARM, at_velocities)
+                gripper = (fields[_LEFT] + fields[_RIGHT]) / 2.0 / FINGER_TRAVEL  # as _gripper
+                values["gripper"] = 0.0 if gripper < 0.0 else 1.0 if gripper > 1.0 else gripper
+                values["stamp"] = (fields[1] * 1_000_000_000 + fields[2]) / 1e9
+                values["names"] = JOINT_NAMES
+                return state
+        return super().decode(payload)
 
     def _value(
         self, stamp: float, positions: NDArray[np.float64], velocities: NDArray[np.float64], gripper: float
@@ -480,7 +509,33 @@ class JointCommandCodec(_JointCodec[StampedJointCommand]):
     layout: ClassVar[_JointLayout] = _JointLayout(velocities=False)
 
     def encode(self, value: StampedJointCommand) -> bytes:
-        return self.layout.pack(value.stamp, value.positions, value.gripper, None)
+        # As JointStateCodec.encode, for every joint command sent.
+        start = _joint_start(value.stamp)
+        finger = float(value.gripper) * FINGER_TRAVEL
+        positions = value.positions
+        if type(positions) is not np.ndarray or positions.dtype is not _F64_LE or positions.shape != (_ARM,):
+            positions = _arm_vector(positions, "joint positions")
+        head, tail = self.layout.constants
+        fingers = _PACK_FINGERS(finger, finger)
+        try:
+            return _join((start, head, positions, fingers, tail))
+        except TypeError:  # an array that is not C-contiguous
+            return _join((start, head, np.ascontiguousarray(positions), fingers, tail))
+
+    def decode(self, payload: bytes) -> StampedJointCommand:
+        # As JointStateCodec.decode, for every joint command received.
+        size, unpack, low, high, at_positions, _ = self._fixed
+        if len(payload) == size:
+            fields = unpack(payload)
+            if all(map(le, low, fields)) and all(map(le, fields, high)):
+                command = _new(StampedJointCommand)
+                values = command.__dict__
+                values["positions"] = _frombuffer(payload, _F64_LE, _ARM, at_positions)
+                gripper = (fields[_LEFT] + fields[_RIGHT]) / 2.0 / FINGER_TRAVEL  # as _gripper
+                values["gripper"] = 0.0 if gripper < 0.0 else 1.0 if gripper > 1.0 else gripper
+                values["stamp"] = (fields[1] * 1_000_000_000 + fields[2]) / 1e9
+                return command
+        return super().decode(payload)
 
     def _value(
         self, stamp: float, positions: NDArray[np.float64], velocities: NDArray[np.float64], gripper: float
@@ -514,7 +569,9 @@ def _image_encoding(shape: tuple[int, ...], dtype: np.dtype[Any]) -> str:
 
 _IMAGE_START = struct.Struct("<xBxxiI")
 """Encapsulation header and stamp (sec, nanosec): the first 12 bytes of a message with a header."""
-_STAMP = struct.Struct("<iI")
+_PACK_IMAGE_START = _IMAGE_START.pack
+_UNPACK_IMAGE_START = struct.Struct("<4siI").unpack_from
+"""(encapsulation header, sec, nanosec) of the first 12 bytes of a payload."""
 
 
 @functools.lru_cache(maxsize=64)
@@ -598,27 +655,35 @@ class ImageCodec(Codec[CameraImage]):
     def encode(self, value: CameraImage) -> bytes:
         data = value.data
         head = _image_head(value.frame_id, data.shape, data.dtype)
-        start = _IMAGE_START.pack(1, *stamp_to_time(value.stamp))
-        # One copy of the pixels: join writes them straight into the payload.
+        stamp = value.stamp
+        if 0.0 <= stamp < _MAX_STAMP:  # stamp_to_time's common case, inline
+            start = _PACK_IMAGE_START(1, *divmod(round(stamp * 1e9), 1_000_000_000))
+        else:
+            start = _PACK_IMAGE_START(1, *stamp_to_time(stamp))
+        # One copy of the pixels: join writes them straight from the array into the payload.
         try:
-            return b"".join((start, head, data.data))
+            return _join((start, head, data))
         except TypeError:  # not C-contiguous
-            return b"".join((start, head, np.ascontiguousarray(data).data))
+            return _join((start, head, np.ascontiguousarray(data)))
 
     def decode(self, payload: bytes) -> CameraImage:
         # A frame like the last checked one of its size, inline: this runs for every frame received.
         layout = self._layouts.get(len(payload))
-        if (
-            layout is not None
-            and payload.startswith(layout.head, _IMAGE_START.size)
-            and payload.startswith(ENCAPSULATION_LE)
-        ):
-            sec, nanosec = _STAMP.unpack_from(payload, len(ENCAPSULATION_LE))
-            if sec >= 0 and nanosec <= _MAX_NANOSEC:
-                pixels = np.ndarray(layout.shape, layout.dtype, payload, layout.offset)
-                if layout.depth:
-                    self._check_depth(pixels)
-                return CameraImage(pixels, (sec * 1_000_000_000 + nanosec) / 1e9, layout.frame_id)
+        if layout is not None:
+            head, offset, dtype, shape, frame_id, depth = layout
+            if payload.startswith(head, _IMAGE_START.size):
+                encapsulation, sec, nanosec = _UNPACK_IMAGE_START(payload)
+                if encapsulation == ENCAPSULATION_LE and sec >= 0 and nanosec <= _MAX_NANOSEC:
+                    pixels = np.ndarray(shape, dtype, payload, offset)
+                    if depth:
+                        self._check_depth(pixels)
+                    # Filled in directly, as JointStateCodec.decode does.
+                    image = _new(CameraImage)
+                    values = image.__dict__
+                    values["data"] = pixels
+                    values["stamp"] = (sec * 1_000_000_000 + nanosec) / 1e9
+                    values["frame_id"] = frame_id
+                    return image
         return super().decode(payload)
 
     def _decode(self, payload: bytes) -> CameraImage:

@@ -18,16 +18,19 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from types import TracebackType
-from typing import Any, Generic, NamedTuple, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 
 from stack.bus.exceptions import BusError, MessageError, Problem, ServiceError
 from stack.bus.keys import Keys
-from stack.bus.messages import EVENT, JSON, Codec, pack_attachment, unpack_attachment
+from stack.bus.messages import ATTACHMENT, EVENT, JSON, Codec, unpack_attachment
 from stack.bus.session import BusConfig, open_session
 
 T = TypeVar("T")
+
+_pack_attachment = ATTACHMENT.pack
+_time_ns = time.time_ns
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -45,19 +48,45 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
 
 
-class Received(NamedTuple, Generic[T]):
-    """A sample that passed its checks (a tuple: cheap to make for every sample)."""
+class Received(Generic[T]):
+    """A sample that passed its checks.
 
-    key: str
-    """The key it was published on."""
-    value: T
-    """The decoded value."""
-    seq: int | None
-    """The publisher's sequence number (0, 1, 2, ...), None without our attachment."""
-    sent_ns: int | None
-    """The publisher's wall clock at sending [ns since the epoch], None without our attachment."""
-    received_ns: int
-    """This node's wall clock at receipt [ns since the epoch]."""
+    Made for every sample, so it is small: the sequence number and the send time are read from
+    the sample's attachment only when asked for (tests and tools ask; nodes use ``value``).
+    """
+
+    __slots__ = ("_sample", "key", "received_ns", "value")
+
+    def __init__(self, key: str, value: T, received_ns: int, sample: zenoh.Sample | None = None) -> None:
+        self.key = key
+        """The key it was published on."""
+        self.value = value
+        """The decoded value."""
+        self.received_ns = received_ns
+        """This node's wall clock at receipt [ns since the epoch]."""
+        self._sample = sample
+
+    def _stamp(self) -> tuple[int, int] | None:
+        attachment = self._sample.attachment if self._sample is not None else None
+        return unpack_attachment(attachment.to_bytes() if attachment is not None else None)
+
+    @property
+    def seq(self) -> int | None:
+        """The publisher's sequence number (0, 1, 2, ...), None without our attachment."""
+        stamp = self._stamp()
+        return stamp[0] if stamp is not None else None
+
+    @property
+    def sent_ns(self) -> int | None:
+        """The publisher's wall clock at sending [ns since the epoch], None without our attachment."""
+        stamp = self._stamp()
+        return stamp[1] if stamp is not None else None
+
+    def __repr__(self) -> str:
+        return (
+            f"Received(key={self.key!r}, value={self.value!r}, seq={self.seq}, sent_ns={self.sent_ns}, "
+            f"received_ns={self.received_ns})"
+        )
 
 
 class DropCounter:
@@ -122,6 +151,9 @@ class TypedPublisher(Generic[T]):
             priority=zenoh.Priority.INTERACTIVE_HIGH if control else zenoh.Priority.DATA,
             express=control,
         )
+        # Bound once: put runs for every sample sent.
+        self._encode = codec.encode
+        self._put = self._publisher.put
 
     def put(self, value: T) -> int:
         """Encode and publish ``value``; returns its sequence number.
@@ -129,14 +161,17 @@ class TypedPublisher(Generic[T]):
         Raises:
             MessageError: when the value cannot be encoded (wrong shape, NaN stamp).
         """
-        payload = self.codec.encode(value)
-        return self.put_payload(payload)
+        payload = self._encode(value)
+        seq = self.seq
+        self.seq = seq + 1
+        self._put(payload, attachment=_pack_attachment(seq, _time_ns()))
+        return seq
 
     def put_payload(self, payload: bytes) -> int:
         """Publish an already encoded payload (for replay and benchmarks); returns its sequence number."""
         seq = self.seq
-        self.seq += 1
-        self._publisher.put(payload, attachment=pack_attachment(seq, time.time_ns()))
+        self.seq = seq + 1
+        self._put(payload, attachment=_pack_attachment(seq, _time_ns()))
         return seq
 
     def undeclare(self) -> None:
@@ -273,24 +308,24 @@ class Node:
         ``on_error(key, error)`` runs after each dropped sample (the arm node holds on a bad command).
         """
         plain_key = key if not any(c in key for c in "*$") else None
+        # Bound once: on_sample runs for every sample received.
+        decode, drop, time_ns = codec.decode, self.drops.drop, _time_ns
 
         def on_sample(sample: zenoh.Sample) -> None:
-            sample_key = plain_key or str(sample.key_expr)
             try:
-                value = codec.decode(sample.payload.to_bytes())
+                value = decode(sample.payload.to_bytes())
             except MessageError as error:
-                self.drops.drop(sample_key, error)
+                sample_key = plain_key or str(sample.key_expr)
+                drop(sample_key, error)
                 if on_error is not None:
                     on_error(sample_key, error)
                 return
-            attachment = sample.attachment
-            stamp = unpack_attachment(attachment.to_bytes() if attachment is not None else None)
-            seq, sent_ns = stamp if stamp is not None else (None, None)
             try:
-                callback(Received(sample_key, value, seq, sent_ns, time.time_ns()))
+                callback(Received(plain_key or str(sample.key_expr), value, time_ns(), sample))
             except Exception as error:  # A bug in one handler must not stop the node.
+                sample_key = plain_key or str(sample.key_expr)
                 self.log.exception("handler for %s raised", sample_key)
-                self.drops.drop(sample_key, MessageError(Problem.HANDLER, repr(error)))
+                drop(sample_key, MessageError(Problem.HANDLER, repr(error)))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 

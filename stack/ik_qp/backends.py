@@ -9,6 +9,7 @@ comparison).
 from __future__ import annotations
 
 import abc
+import functools
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -54,6 +55,12 @@ FREE_STEP_SLACK = 1e-10
 polish finds no active set for such a bound (its multiplier is zero to rounding)."""
 
 
+@functools.cache
+def _default_algebra() -> str:
+    """The linear-algebra backend ``osqp.OSQP()`` picks (the first installed of cuda, mkl, builtin)."""
+    return str(osqp.default_algebra())
+
+
 class _PersistentOsqp:
     """One OSQP problem kept for the whole run; each step replaces ``P``'s values, ``q``, ``l``, ``u``."""
 
@@ -62,8 +69,10 @@ class _PersistentOsqp:
         # Upper triangle in CSC order (column by column), every entry kept even when zero.
         cols, rows = np.tril_indices(n)
         self.rows, self.cols = rows, cols
-        hessian = spa.csc_matrix((problem.hessian[rows, cols], (rows, cols)), shape=(n, n))
-        self.solver = osqp.OSQP()
+        column_starts = np.concatenate(([0], np.cumsum(np.arange(1, n + 1))))
+        hessian = spa.csc_matrix((problem.hessian[rows, cols], rows, column_starts), shape=(n, n))
+        # Naming the algebra spares OSQP() its search, which imports each missing one (~0.2 ms).
+        self.solver = osqp.OSQP(algebra=_default_algebra())
         self.solver.setup(
             P=hessian,
             q=problem.gradient,
@@ -127,10 +136,12 @@ class OsqpBackend(QpBackend):
     def _problem_for(self, problem: IkProblem) -> _PersistentOsqp:
         _, free_step, info = lapack.dposv(problem.hessian, -problem.gradient)
         slack = FREE_STEP_SLACK
-        inside = (
-            info == 0
-            and bool(np.all(free_step >= problem.lower - slack))
-            and bool(np.all(free_step <= problem.upper + slack))
+        # Plain floats: six comparisons one by one beat two array reductions; NaN fails both ways.
+        inside = info == 0 and all(
+            low - slack <= x <= high + slack
+            for x, low, high in zip(
+                free_step.tolist(), problem.lower.tolist(), problem.upper.tolist(), strict=True
+            )
         )
         if inside:
             if self._plain is None:

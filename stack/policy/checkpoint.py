@@ -113,7 +113,7 @@ def check_compatible(payload: dict[str, Any], config: TrainConfig, path: Path) -
     Raises:
         CheckpointError: naming each differing field, the checkpoint's value and this run's value.
     """
-    stored = _flatten(payload["config"])
+    stored = _flatten(config_to_dict(checkpoint_config(payload)))
     current = _flatten(config_to_dict(config))
     differing = [
         f"{key} = {stored.get(key)!r} in the checkpoint, {current.get(key)!r} now"

@@ -19,6 +19,8 @@ RewardMode = Literal["hierarchical", "hierarchical_once", "sparse", "dense"]
 """Reward modes of the task environment (``stack/ArmGrasp-v0``'s ``reward_mode``)."""
 ObsMode = Literal["rgbd", "gray4"]
 """Observation modes of the task environment (``obs_mode``): RGB + depth, or four stacked gray frames."""
+Precision = Literal["auto", "bfloat16", "float32"]
+"""Number format of the update's forward and backward passes (:attr:`PPOConfig.precision`)."""
 PresetName = Literal["paper", "minibatch"]
 """Names of :data:`PRESETS`."""
 
@@ -84,6 +86,11 @@ class PPOConfig:
     """Value iterations per epoch: gradient steps (full batch) or passes over the batch (minibatches)."""
     minibatch_size: int | None = None
     """Samples per gradient step; ``None`` takes the whole epoch's batch in every step (the paper)."""
+    precision: Precision = "auto"
+    """Number format of the networks in the update's gradient steps: ``bfloat16`` runs them under
+    autocast (weights, optimiser state, losses and the KL stay float32; about 1.6 times faster per
+    full-batch step on CPUs with native bf16), ``float32`` as it is, ``auto`` bfloat16 where oneDNN
+    supports it and float32 elsewhere. Action sampling in the rollout is always float32."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -96,13 +103,14 @@ class PPOConfig:
             "train_pi_iters": self.train_pi_iters >= 0,
             "train_v_iters": self.train_v_iters >= 0,
             "minibatch_size": self.minibatch_size is None or self.minibatch_size >= 1,
+            "precision": self.precision in get_args(Precision),
         }
         bad = [f"{name} = {getattr(self, name)!r}" for name, ok in checks.items() if not ok]
         if bad:
             raise InvalidConfig(
                 f"PPOConfig: {', '.join(bad)} out of range; gamma and lam lie in [0, 1], clip_ratio, "
                 "target_kl and the learning rates are > 0, the iteration counts >= 0, "
-                "minibatch_size None or >= 1"
+                "minibatch_size None or >= 1, precision one of auto, bfloat16, float32"
             )
 
 
@@ -201,7 +209,8 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     """Inverse of :func:`config_to_dict`; raises :class:`InvalidConfig` on unknown or missing fields."""
     try:
         values = dict(data)
-        values["ppo"] = PPOConfig(**values["ppo"])
+        # Runs stored before PPOConfig.precision existed updated in float32.
+        values["ppo"] = PPOConfig(**{"precision": "float32", **values["ppo"]})
         net = dict(values["net"])
         for name in ("channels", "kernels", "strides"):
             net[name] = tuple(net[name])

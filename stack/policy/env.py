@@ -210,9 +210,10 @@ def check_action(action: object) -> NDArray[np.float64]:
             f"the action must have shape ({ACTION_DIM},) (TCP step along x, y, z in [-1, 1]), got shape "
             f"{a.shape}; a vector env's single env takes one row of the batch"
         )
-    if not np.all(np.isfinite(a)):
+    # Plain floats: three numbers are checked faster one by one than as an array.
+    if not all(map(math.isfinite, a.tolist())):
         raise InvalidAction(f"the action {a.tolist()} holds NaN or infinity; pass finite values in [-1, 1]")
-    return np.clip(a, -1.0, 1.0)
+    return np.minimum(np.maximum(a, -1.0), 1.0)
 
 
 def perception_camera(camera: Any) -> CameraModel:

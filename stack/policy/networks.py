@@ -38,22 +38,25 @@ def layer_init(layer: _Layer, gain: float, generator: torch.Generator) -> _Layer
     return layer
 
 
-def preprocess(obs: torch.Tensor, obs_shape: tuple[int, ...] = OBS_SHAPE) -> torch.Tensor:
+def preprocess(
+    obs: torch.Tensor, obs_shape: tuple[int, ...] = OBS_SHAPE, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """Observations ready for the trunk.
 
     Args:
         obs: (batch, 4, 84, 84) uint8 images.
         obs_shape: expected (channels, height, width).
+        dtype: float32, or bfloat16 for an update under bf16 autocast (half the memory traffic).
 
     Returns:
-        (batch, 4, 84, 84) float32 in [0, 1], channels-last memory format.
+        (batch, 4, 84, 84) ``dtype`` in [0, 1], channels-last memory format.
     """
     if obs.dtype != torch.uint8 or obs.dim() != 1 + len(obs_shape) or tuple(obs.shape[1:]) != obs_shape:
         raise InvalidObservation(
             f"observation batch has shape {tuple(obs.shape)} and dtype {obs.dtype}; expected "
             f"(batch, {', '.join(map(str, obs_shape))}) uint8 (channels first, values 0..255)"
         )
-    return obs.contiguous(memory_format=torch.channels_last).float().div_(255.0)
+    return obs.contiguous(memory_format=torch.channels_last).to(dtype).div_(255.0)
 
 
 class CNNTrunk(nn.Module):

@@ -8,17 +8,20 @@ bootstrapped with ``last_val``.
 Update: separate Adam optimisers for policy and value; ``train_pi_iters`` policy steps that stop as
 soon as the approximate KL ``mean(logp_old - logp)`` exceeds ``1.5 * target_kl`` (the step that
 would follow is not taken), then ``train_v_iters`` value steps on the mean squared error.
-Every step takes the whole batch unless ``PPOConfig.minibatch_size`` is set.
+Every step takes the whole batch unless ``PPOConfig.minibatch_size`` is set. The networks' passes
+run in ``PPOConfig.precision`` (bf16 autocast by default where the CPU has it); the losses, the KL
+and the optimisers work in float32.
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from stack.policy.config import PPOConfig
+from stack.policy.config import PPOConfig, Precision
 from stack.policy.exceptions import PolicyError
 from stack.policy.networks import ActorCritic, preprocess
 
@@ -157,14 +160,33 @@ class UpdateStats:
     """Whether the policy steps stopped on KL > 1.5 * target_kl."""
 
 
+def update_dtype(precision: Precision) -> torch.dtype:
+    """The number format that ``precision`` means on this machine."""
+    if precision == "auto":
+        try:
+            native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):
+            native = False
+        return torch.bfloat16 if native else torch.float32
+    return torch.bfloat16 if precision == "bfloat16" else torch.float32
+
+
 class PPO:
     """The update rule for one :class:`ActorCritic`, with its two Adam optimisers."""
 
     def __init__(self, ac: ActorCritic, cfg: PPOConfig) -> None:
         self.ac = ac
         self.cfg = cfg
+        self.dtype = update_dtype(cfg.precision)
+        """Number format of the networks' passes in :meth:`update` (float32 or bfloat16)."""
         self.pi_optimizer = torch.optim.Adam(ac.pi.parameters(), lr=cfg.pi_lr)
         self.v_optimizer = torch.optim.Adam(ac.v.parameters(), lr=cfg.vf_lr)
+
+    def _autocast(self) -> contextlib.AbstractContextManager[None]:
+        """The networks' forward passes in :attr:`dtype` (their backward passes follow)."""
+        if self.dtype == torch.float32:
+            return contextlib.nullcontext()
+        return torch.autocast("cpu", dtype=self.dtype)
 
     def loss_pi(
         self, x: torch.Tensor, act: torch.Tensor, adv: torch.Tensor, logp_old: torch.Tensor
@@ -176,7 +198,9 @@ class PPO:
             ``mean(logp_old - logp)``, and the clipped fraction.
         """
         eps = self.cfg.clip_ratio
-        logp = self.ac.pi.log_prob(self.ac.pi(x), act)
+        with self._autocast():
+            mu = self.ac.pi(x)
+        logp = self.ac.pi.log_prob(mu.float(), act)
         ratio = torch.exp(logp - logp_old)
         clip_adv = torch.clamp(ratio, 1.0 - eps, 1.0 + eps) * adv
         loss = -torch.min(ratio * adv, clip_adv).mean()
@@ -187,7 +211,9 @@ class PPO:
 
     def loss_v(self, x: torch.Tensor, ret: torch.Tensor) -> torch.Tensor:
         """Mean squared error of the critic on preprocessed ``x`` against rewards-to-go ``ret`` (batch,)."""
-        return (self.ac.v(x) - ret).pow(2).mean()
+        with self._autocast():
+            v = self.ac.v(x)
+        return (v.float() - ret).pow(2).mean()
 
     def update(self, batch: Batch, generator: torch.Generator | None = None) -> UpdateStats:
         """Policy steps (early stop on KL), then value steps, on one epoch's ``batch``.
@@ -196,7 +222,7 @@ class PPO:
             batch: the epoch's data.
             generator: shuffles the minibatches (unused for full-batch steps).
         """
-        x = preprocess(batch.obs, self.ac.obs_shape)
+        x = preprocess(batch.obs, self.ac.obs_shape, self.dtype)
         n = x.shape[0]
         size = self.cfg.minibatch_size or n
         minibatches = self._minibatches(n, size, self.cfg.train_pi_iters, generator)

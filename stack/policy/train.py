@@ -45,6 +45,7 @@ from stack.policy.config import TrainConfig, config_to_dict, get_preset
 from stack.policy.exceptions import CheckpointError, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic
 from stack.policy.ppo import PPO, PPOBuffer
+from stack.policy.vector import make_vector_env
 
 EnvFactory = Callable[[], gym.Env]
 """Makes one environment with Box(-1, 1, (3,)) actions and (4, 84, 84) uint8 observations."""
@@ -183,9 +184,9 @@ class VectorEnvs:
     """``num_envs`` envs in one process each (gymnasium AsyncVectorEnv, reset in the same step)."""
 
     def __init__(self, make_env: EnvFactory, num_envs: int) -> None:
-        self.envs = gym.vector.AsyncVectorEnv(
-            [make_env] * num_envs, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
-        )
+        # Only the success flag crosses the pipes: the parent gathers every info entry while the
+        # workers wait.
+        self.envs = make_vector_env(make_env, num_envs, info_keys=("is_success",))
         self.num_envs = num_envs
         self.observation_space = self.envs.single_observation_space
         self.action_space = self.envs.single_action_space

@@ -21,6 +21,13 @@ class Workspace:
     def contains(self, point: NDArray[np.float64], margin: float = 0.0) -> bool:
         """Whether ``point`` (3,) lies inside the box grown by ``margin`` [m]."""
         p = np.asarray(point, dtype=float)
+        if p.shape == (3,):
+            # One point, as plain floats: under half the time of the array comparisons (the env's
+            # check every step); NaN compares false either way, so it lies outside.
+            return all(
+                lo - margin <= v <= hi + margin
+                for v, lo, hi in zip(p.tolist(), self.low, self.high, strict=True)
+            )
         return bool(np.all(p >= np.subtract(self.low, margin)) and np.all(p <= np.add(self.high, margin)))
 
     def clip(self, point: NDArray[np.float64]) -> NDArray[np.float64]:

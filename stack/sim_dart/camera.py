@@ -22,6 +22,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from stack.sim_dart.exceptions import SimConfigError
 
+_GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+"""OpenGL eye axes from OpenCV camera axes (y and z flipped); its own inverse."""
+_GL_FROM_CV.setflags(write=False)
+
 
 def _points(points: ArrayLike, name: str) -> NDArray[np.float64]:
     p = np.asarray(points, dtype=np.float64)
@@ -138,6 +142,21 @@ class CameraModel:
         """The same intrinsics at another pose (4, 4)."""
         return dataclasses.replace(self, world_from_camera=np.asarray(world_from_camera, dtype=float))
 
+    def moved_to(self, world_from_camera: ArrayLike) -> CameraModel:
+        """The same intrinsics at a pose (4, 4) read from the simulator's kinematics, unchecked.
+
+        The per-frame path of a camera that moves with the arm: DART's transforms are rigid by
+        construction, so the checks of ``with_pose`` (some 30 µs a frame) are skipped; the pose is
+        copied and made read-only as there.
+        """
+        pose = np.array(world_from_camera, dtype=np.float64)
+        if pose.shape != (4, 4):
+            raise SimConfigError(f"world_from_camera must have shape (4, 4), got {pose.shape}")
+        pose.setflags(write=False)
+        model = object.__new__(CameraModel)
+        model.__dict__.update(self.__dict__, world_from_camera=pose)
+        return model
+
     @property
     def intrinsic_matrix(self) -> NDArray[np.float64]:
         """K (3, 3) [px]."""
@@ -213,5 +232,5 @@ class CameraModel:
 
     def gl_view(self) -> NDArray[np.float64]:
         """OpenGL eye-from-world matrix (4, 4): ``diag(1, -1, -1, 1) @ camera_from_world``."""
-        result: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0, 1.0]) @ self.camera_from_world
+        result: NDArray[np.float64] = _GL_FROM_CV @ self.camera_from_world
         return result

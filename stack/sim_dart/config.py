@@ -168,6 +168,12 @@ class RendererConfig:
     """Colour of pixels that see nothing."""
     segments: int = 24
     """Facets around cylinders, cones, capsules and spheres."""
+    draw_first: tuple[str, ...] = ("table",)
+    """Bodies drawn before the other bodies of their skeleton. A surface that hides much of what lies
+    behind it (the table hides most of the floor) spares the shading of the hidden fragments, which
+    the depth test then rejects first: about 15 % of an 84 px frame on llvmpipe. The order decides
+    only where two bodies show the same depth; the table meets the floor and the pedestal nowhere a
+    camera above the table sees, so the images are the same in either order."""
 
 
 @dataclass(frozen=True)

@@ -59,13 +59,15 @@ class SimDriver(ArmDriver):
         self._renderer: Renderer | None = None
         self._seeds = np.random.default_rng(self.seed)
         self._noise = np.random.default_rng(self.seed)
-        self._scene_camera = scene_camera(self.config)
+        self._nominal_scene_camera = self._scene_camera = scene_camera(self.config)
+        # The wrist camera's intrinsics, checked once; each frame moves it to the wrist's pose.
+        self._wrist_camera = wrist_camera(self.config, np.eye(4))
         self._domain: DomainSample | None = None
         self._nominal_colors: dict[str, RGBA] = {}
         self.episode_seed: int = self.seed
         self._cameras: dict[str, Callable[[], CameraModel]] = {
             "scene": lambda: self._scene_camera,
-            "wrist": lambda: wrist_camera(self.config, self.world.wrist_camera_pose()),
+            "wrist": lambda: self._wrist_camera.moved_to(self.world.wrist_camera_pose()),
         }
 
     # ArmDriver --------------------------------------------------------------------------------------
@@ -127,7 +129,7 @@ class SimDriver(ArmDriver):
         ):
             for node in nodes:
                 node.getVisualAspect().setRGBA(np.asarray(color or self._nominal_colors[node.getName()]))
-        nominal = scene_camera(config)
+        nominal = self._nominal_scene_camera
         self._scene_camera = nominal.with_pose(nominal.world_from_camera @ domain.camera_offset)
         self._domain = domain
         if self._renderer is not None:

@@ -2,10 +2,12 @@
 
 Speed comes from doing the scene walk once. Every visual shape is tessellated in its body's frame
 and uploaded into one vertex buffer, grouped by body. A frame then costs one world-transform read
-per moving body, one batched matrix product on the CPU, one uniform and one draw call per body,
-and two ``glReadPixels``. (A single draw indexing an array of body matrices per vertex is twice as
-slow on llvmpipe, which gathers such indexed uniforms vertex by vertex.) The fragment shader
-writes the eye-space z-depth into a float colour attachment, so depth is metric without
+per moving body, one batched matrix product on the CPU, one uniform and one draw call per body
+(static bodies at one pose share theirs), and two ``glReadPixels``. (A single draw indexing an
+array of body matrices per vertex is twice as slow on llvmpipe, which gathers such indexed
+uniforms vertex by vertex.) Bodies that hide much of the scene (``RendererConfig.draw_first``, the
+table) are drawn early, so the depth test rejects what they hide before it is shaded. The fragment
+shader writes the eye-space z-depth into a float colour attachment, so depth is metric without
 inverting the z-buffer.
 """
 
@@ -95,17 +97,22 @@ class VisualShape:
 
 
 def visual_shapes(
-    skeletons: Sequence[dart.dynamics.Skeleton], segments: int = 24
+    skeletons: Sequence[dart.dynamics.Skeleton], segments: int = 24, first: Sequence[str] = ()
 ) -> tuple[list[dart.dynamics.BodyNode], list[VisualShape]]:
     """Walk the skeletons once: the bodies that carry visuals, and every visual shape on them.
+
+    Bodies come skeleton by skeleton, in each the bodies named in ``first`` (in that order) before
+    the others (in the skeleton's order); that is the order they are drawn in.
 
     Raises:
         RendererError: for a shape type the renderer cannot tessellate.
     """
     bodies: list[dart.dynamics.BodyNode] = []
     shapes: list[VisualShape] = []
+    rank = {name: k for k, name in enumerate(first)}
     for skeleton in skeletons:
-        for body in skeleton.getBodyNodes():
+        ordered = sorted(skeleton.getBodyNodes(), key=lambda body: rank.get(body.getName(), len(rank)))
+        for body in ordered:
             index = len(bodies)
             for k in range(body.getNumShapeNodes()):
                 node = body.getShapeNode(k)
@@ -216,6 +223,7 @@ class Renderer:
             GL_1_0.glReadPixels, None, int_, int_, int_, int_, uint, uint, pointer
         )
         self._camera: CameraModel | None = None
+        self._intrinsics: tuple[float, ...] = ()
         self._view = np.eye(4)
         self._projection = np.eye(4, dtype=np.float32)
         self._projection_pointer = ctypes.c_void_p(self._projection.ctypes.data)
@@ -246,7 +254,9 @@ class Renderer:
         """Walk the skeletons' visual shapes again and upload them (after adding or changing shapes)."""
         gl = self._gl
         self.context.make_current()
-        self.bodies, self.shapes = visual_shapes(self._skeletons, self.config.segments)
+        self.bodies, self.shapes = visual_shapes(
+            self._skeletons, self.config.segments, self.config.draw_first
+        )
         if not self.shapes:
             raise RendererError("the skeletons hold no visual shapes to draw")
         # Bodies that no joint moves keep their transform: fetch them once, not every frame.
@@ -258,14 +268,11 @@ class Renderer:
         for i, body in enumerate(self.bodies):
             self._world_from_body[i] = body.getWorldTransform().matrix()
         self._eye_from_body = np.empty((len(self.bodies), 4, 4), dtype=np.float32)
-        address = self._eye_from_body.ctypes.data
-        self._matrix_pointers = [ctypes.c_void_p(address + 64 * i) for i in range(len(self.bodies))]
         if self._program == 0:
             self._compile()
         self._vertices = _vertex_array(self.shapes)
         indices, ranges = _index_array(self.shapes)
-        # Byte offsets into the index buffer, as the pointers glDrawElements takes.
-        self._ranges = [(count, ctypes.c_void_p(4 * first)) for first, count in ranges]
+        self._draws = self._draw_calls(ranges, {i for i, _ in self._moving})
         gl.glBindVertexArray(self._vao)
         gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
         gl.glBufferData(gl.GL_ARRAY_BUFFER, self._vertices.nbytes, self._vertices, gl.GL_STATIC_DRAW)
@@ -276,6 +283,32 @@ class Renderer:
             gl.glEnableVertexAttribArray(location)
             gl.glVertexAttribPointer(location, size, gl.GL_FLOAT, False, stride, ctypes.c_void_p(offset * 4))
         self.set_light(self.light)
+
+    def _draw_calls(
+        self, ranges: list[tuple[int, int]], moving: set[int]
+    ) -> list[tuple[ctypes.c_void_p, int, ctypes.c_void_p]]:
+        """One (matrix pointer, index count, index byte offset) per draw, in drawing order.
+
+        Consecutive static bodies with the same world transform (the scene's, all fixed to the
+        world at its origin) share one draw: the same triangles in the same order, so the same
+        pixels, for one call fewer each.
+        """
+        address = self._eye_from_body.ctypes.data
+        draws: list[tuple[int, int, int]] = []  # body, first index, count
+        for body, (first, count) in enumerate(ranges):
+            if draws and body not in moving and draws[-1][0] not in moving:
+                last, last_first, last_count = draws[-1]
+                if last_first + last_count == first and np.array_equal(
+                    self._world_from_body[last], self._world_from_body[body]
+                ):
+                    draws[-1] = (last, last_first, last_count + count)
+                    continue
+            draws.append((body, first, count))
+        # Byte offsets into the index buffer, as the pointers glDrawElements takes.
+        return [
+            (ctypes.c_void_p(address + 64 * body), count, ctypes.c_void_p(4 * first))
+            for body, first, count in draws
+        ]
 
     def refresh_colors(self) -> None:
         """Read every visual shape's colour from DART again (after randomising colours); cheap."""
@@ -355,7 +388,7 @@ class Renderer:
         self._bind_vertex_array(self._vao)
         location, upload, draw = uniforms["u_eye_from_body"], self._uniform_matrix, self._draw
         triangles, index_type = gl.GL_TRIANGLES, gl.GL_UNSIGNED_INT
-        for pointer, (count, offset) in zip(self._matrix_pointers, self._ranges, strict=True):
+        for pointer, count, offset in self._draws:
             upload(location, 1, True, pointer)
             draw(triangles, count, index_type, offset)
         self._read_buffer(gl.GL_COLOR_ATTACHMENT0)
@@ -372,13 +405,18 @@ class Renderer:
         All are kept while the same camera (and light) is used.
         """
         if self._camera is not camera:
-            projection = camera.gl_projection()
-            # Rows come back from glReadPixels bottom first; drawing upside down makes them top first.
-            projection[1] *= -1.0
+            # A moving camera is a new model every frame with the same intrinsics: only its view changes.
+            c = camera
+            intrinsics = (c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.near, c.far)
+            if intrinsics != self._intrinsics:
+                projection = camera.gl_projection()
+                # Rows come back from glReadPixels bottom first; drawing upside down makes them top first.
+                projection[1] *= -1.0
+                self._projection[:] = projection
+                self._far[0] = camera.far
+                self._intrinsics = intrinsics
             self._camera = camera
             self._view = camera.gl_view()
-            self._projection[:] = projection
-            self._far[0] = camera.far
             to_light = self._view[:3, :3] @ self._to_light
             self._to_light_eye = (float(to_light[0]), float(to_light[1]), float(to_light[2]))
         return self._view

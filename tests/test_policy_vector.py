@@ -1,0 +1,130 @@
+import gymnasium as gym
+import numpy as np
+import point_env
+import pytest
+
+from stack.policy.exceptions import InvalidConfig, PolicyError
+from stack.policy.vector import InlineVectorEnv, make_vector_env
+
+POINT = "point_env:PointTarget-v0"
+STEPS = 60
+
+
+def make_point() -> gym.Env:
+    return gym.make(POINT)
+
+
+class RaisesOnSignal(gym.Wrapper):
+    """Raises in ``step`` when the action's unused third component is above 0.9."""
+
+    def step(self, action):
+        if action[2] > 0.9:
+            raise RuntimeError("the signal action")
+        return self.env.step(action)
+
+
+def make_raising() -> gym.Env:
+    return RaisesOnSignal(gym.make(POINT))
+
+
+def make_other_spaces() -> gym.Env:
+    return gym.make("CartPole-v1")
+
+
+def _assert_same(a, b) -> None:
+    """Equal nested step outputs: tuples, dicts, arrays, object arrays of arrays (final_obs)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b)
+        for key in a:
+            _assert_same(a[key], b[key])
+    elif isinstance(a, tuple):
+        assert isinstance(b, tuple) and len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _assert_same(x, y)
+    elif isinstance(a, np.ndarray) and a.dtype == object:
+        assert b.dtype == object and a.shape == b.shape
+        for x, y in zip(a, b, strict=True):
+            assert (x is None) == (y is None)
+            if x is not None:
+                _assert_same(x, y)
+    else:
+        np.testing.assert_array_equal(a, b)
+        assert np.asarray(a).dtype == np.asarray(b).dtype
+
+
+def test_steps_equal_gymnasiums_async_vector_env_with_same_step_autoreset():
+    ours = make_vector_env(make_point, 3)
+    theirs = gym.vector.AsyncVectorEnv([make_point] * 3, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    rng = np.random.default_rng(0)
+    ended = 0
+    try:
+        _assert_same(ours.reset(seed=[5, 6, 7]), theirs.reset(seed=[5, 6, 7]))
+        assert ours.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+        assert ours.observation_space == theirs.observation_space
+        assert ours.action_space == theirs.action_space
+        for _ in range(STEPS):
+            actions = rng.uniform(-1, 1, (3, 3)).astype(np.float32)
+            mine, gyms = ours.step(actions), theirs.step(actions)
+            for x, y in zip(mine, gyms, strict=True):
+                _assert_same(x, y)
+            ended += int(np.sum(mine[2] | mine[3]))
+    finally:
+        ours.close()
+        theirs.close()
+    assert ended >= 3  # the autoreset path ran, with final_obs and final_info
+
+
+def test_int_seed_gives_each_env_its_own_and_a_wrong_count_is_refused():
+    envs = make_vector_env(make_point, 2)
+    single = make_point()
+    try:
+        obs, _ = envs.reset(seed=11)
+        np.testing.assert_array_equal(obs[1], single.reset(seed=12)[0])
+        with pytest.raises(InvalidConfig, match="3 seeds for 2 envs"):
+            envs.reset(seed=[1, 2, 3])
+    finally:
+        envs.close()
+        single.close()
+
+
+def test_a_workers_exception_names_the_env_and_its_traceback_and_the_envs_go_on():
+    envs = InlineVectorEnv([make_raising] * 2)
+    try:
+        envs.reset(seed=0)
+        with pytest.raises(PolicyError, match=r"env 1 \(in its worker process\) raised RuntimeError"):
+            envs.step(np.array([[0, 0, 0], [0, 0, 1]], np.float32))
+        with pytest.raises(RuntimeError, match="the signal action"):  # env 0 raises as it is
+            envs.step(np.array([[0, 0, 1], [0, 0, 0]], np.float32))
+        obs, rewards, *_ = envs.step(np.zeros((2, 3), np.float32))
+        assert obs.shape == (2, *point_env.PointTargetEnv().observation_space.shape)
+        assert rewards.shape == (2,)
+    finally:
+        envs.close()
+
+
+def test_a_killed_worker_is_reported_and_close_still_works(monkeypatch):
+    monkeypatch.setenv(point_env.KILL_ENV_VAR, "2")
+    envs = InlineVectorEnv([make_point, lambda: gym.make("point_env:PointTargetKilled-v0")])
+    envs.reset(seed=0)
+    envs.step(np.zeros((2, 3), np.float32))
+    with pytest.raises(PolicyError, match=r"worker process of env 1 is gone \(exit code -9"):
+        envs.step(np.zeros((2, 3), np.float32))
+    envs.close()
+    envs.close()
+    with pytest.raises(PolicyError, match="closed"):
+        envs.step(np.zeros((2, 3), np.float32))
+
+
+def test_envs_with_other_spaces_are_refused():
+    with pytest.raises(InvalidConfig, match="all envs must match"):
+        InlineVectorEnv([make_point, make_other_spaces])
+
+
+def test_one_env_needs_no_worker():
+    envs = make_vector_env(make_point, 1)
+    try:
+        obs, _ = envs.reset(seed=3)
+        assert obs.shape[0] == 1
+        assert envs.step(np.zeros((1, 3), np.float32))[1].shape == (1,)
+    finally:
+        envs.close()
