@@ -138,6 +138,8 @@ def run_ours(
         "rollout_s_per_epoch": statistics.mean(r["rollout_s"] for r in rows),
         "update_s_per_epoch": statistics.mean(r["update_s"] for r in rows),
         "pi_steps_per_epoch": statistics.mean(r["pi_steps"] for r in rows),
+        "s_per_gradient_step": sum(r["update_s"] for r in rows)
+        / sum(r["pi_steps"] + r["v_steps"] for r in rows),
         "epoch_s": wall / epochs,
     }
 
@@ -224,6 +226,9 @@ def main() -> int:
         "ours_float32_steps_per_s": ours32["steps_per_s"],
         "ratio_ours_float32_over_sb3": ours32["steps_per_s"] / sb3["steps_per_s"],
         "ours_float32_update_s_per_epoch": ours32["update_s_per_epoch"],
+        "ours_float32_pi_steps_per_epoch": ours32["pi_steps_per_epoch"],
+        "ours_s_per_gradient_step": ours["s_per_gradient_step"],
+        "ours_float32_s_per_gradient_step": ours32["s_per_gradient_step"],
         "ours_minibatch_steps_per_s": minibatch["steps_per_s"],
         "ratio_ours_minibatch_over_sb3": minibatch["steps_per_s"] / sb3["steps_per_s"],
         "ours_rollout_s_per_epoch": ours["rollout_s_per_epoch"],
@@ -247,6 +252,12 @@ def main() -> int:
     print(f"{'ours (minibatch preset)':34s} {minibatch['steps_per_s']:9.1f}")
     print(f"{'SB3 PPO CnnPolicy (defaults)':34s} {sb3['steps_per_s']:9.1f}")
     print(f"ratio ours / SB3: {result['ratio_ours_over_sb3']:.2f}")
+    if ours32 is not ours:
+        print(
+            f"per gradient step in the update: {ours['s_per_gradient_step']:.3f} s ({auto}), "
+            f"{ours32['s_per_gradient_step']:.3f} s (float32); policy steps before the KL stop "
+            f"{ours['pi_steps_per_epoch']:.0f} and {ours32['pi_steps_per_epoch']:.0f}"
+        )
     print(
         f"ours per epoch: rollout {ours['rollout_s_per_epoch']:.1f} s, "
         f"update {ours['update_s_per_epoch']:.1f} s "

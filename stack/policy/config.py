@@ -30,8 +30,9 @@ class NetworkConfig:
     """The CNN actor and critic: three conv layers, a pooling layer, a fully connected layer, Tanh.
 
     The default sizes were chosen by timing one full-batch gradient step (forward, backward, Adam)
-    on 4000 images with 2 threads (``python bench/train.py``): about 0.2 s, against 0.5 s for
-    channels (16, 32, 32) with 8-4-3 kernels and 1.7 s for the Nature-DQN CNN (32, 64, 64; FC 512).
+    on 4000 images with 2 threads (``python bench/train.py``): about 0.2 s (0.15 s in bf16), against
+    0.5 s for channels (16, 32, 32) with 8-4-3 kernels and 1.6 s for the Nature-DQN CNN (32, 64, 64;
+    FC 512).
     The paper's 80 + 80 such steps per epoch decide the run time.
     """
 
