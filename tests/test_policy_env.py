@@ -181,6 +181,16 @@ def test_the_wrist_observation_shows_the_cube_at_its_depth(env):
         assert abs(seen - z[0]) < 0.01, (seen, z[0])
 
 
+def test_camera_defaults_are_the_observations_camera(env):
+    env.reset(seed=4)
+    assert env.sim.camera_name == env.config.camera == "wrist"
+    np.testing.assert_array_equal(
+        env.sim.camera().world_from_camera, env.sim.camera("wrist").world_from_camera
+    )
+    assert not np.array_equal(env.sim.camera().world_from_camera, env.sim.camera("scene").world_from_camera)
+    np.testing.assert_array_equal(env.render_camera().rgb, env.render_camera("wrist").rgb)
+
+
 def test_the_scene_camera_observation_shows_the_cube_and_the_gripper():
     env = ArmGraspEnv(EnvConfig(camera="scene"))
     obs, _ = env.reset(seed=4)

@@ -413,17 +413,20 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
 
     # Cameras ----------------------------------------------------------------------------------------
 
-    def render_camera(self, camera: str = "scene", size: int | None = None) -> CameraFrame:
-        """A frame of ``camera`` (``scene`` or ``wrist``), ``size`` x ``size`` px (default: its own size).
+    def render_camera(self, camera: str | None = None, size: int | None = None) -> CameraFrame:
+        """A frame of ``camera``, ``size`` x ``size`` px (default: the camera's own size).
 
-        For pixel-based baselines and evaluation: the frame carries the camera model a localiser
-        needs, and nothing of the simulator's state. Image noise, when randomisation turns it on,
-        comes from the episode's seed.
+        ``camera`` is ``scene`` or ``wrist``, by default the observation's. For pixel-based
+        baselines and evaluation: the frame carries the camera model a localiser needs, and nothing
+        of the simulator's state. Image noise, when randomisation turns it on, comes from the
+        episode's seed.
 
         Raises:
             InvalidConfig: for an unknown camera or a non-positive size.
             EpisodeError: before the first ``reset``.
         """
+        if camera is None:
+            camera = self.config.camera
         if camera not in CAMERAS:
             raise InvalidConfig(f"unknown camera {camera!r}; choose one of {list(CAMERAS)}")
         if size is not None and not (isinstance(size, int) and size >= 1):

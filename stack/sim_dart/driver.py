@@ -151,11 +151,14 @@ class SimDriver(ArmDriver):
         """
         self.world.step()
 
-    def camera(self, name: str = "scene") -> CameraModel:
-        """The model of camera ``name`` (``scene`` or ``wrist``) as ``render`` uses it now.
+    def camera(self, name: str | None = None) -> CameraModel:
+        """The model of camera ``name`` as ``render`` uses it now.
 
-        The scene camera includes this episode's pose jitter when randomisation is on.
+        ``name`` is ``scene`` or ``wrist``, by default ``camera_name``. The scene camera includes
+        this episode's pose jitter when randomisation is on.
         """
+        if name is None:
+            name = self.camera_name
         if name not in self._cameras:
             raise SimConfigError(f"unknown camera {name!r}; choose one of {sorted(self._cameras)}")
         return self._cameras[name]()
@@ -175,7 +178,7 @@ class SimDriver(ArmDriver):
 
         Noise is added when ``RandomizationConfig.noise`` is on, drawn from the episode's seed.
         """
-        model = self.camera(camera if camera is not None else self.camera_name)
+        model = self.camera(camera)
         rgb, depth = self.renderer.render(model)
         return add_noise(rgb, depth, self.config.randomization, self._noise)
 
