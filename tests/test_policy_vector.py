@@ -96,7 +96,7 @@ def test_a_workers_exception_names_the_env_and_its_traceback_and_the_envs_go_on(
         with pytest.raises(RuntimeError, match="the signal action"):  # env 0 raises as it is
             envs.step(np.array([[0, 0, 1], [0, 0, 0]], np.float32))
         obs, rewards, *_ = envs.step(np.zeros((2, 3), np.float32))
-        assert obs.shape == (2, *point_env.PointTargetEnv().observation_space.shape)
+        assert obs.shape == (2, 4, point_env.SIZE, point_env.SIZE)
         assert rewards.shape == (2,)
     finally:
         envs.close()
