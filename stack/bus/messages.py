@@ -378,11 +378,14 @@ def _gripper(left: float, right: float) -> float:
     return 0.0 if opening < 0.0 else 1.0 if opening > 1.0 else opening
 
 
-_PACK_START = struct.Struct("<4siI").pack
+_START = struct.Struct("<4siI")
+"""The first 12 bytes of a message with a header: encapsulation header and stamp (sec, nanosec)."""
+_PACK_START = _START.pack
+_UNPACK_START = _START.unpack_from
 
 
-def _joint_start(stamp: float) -> bytes:
-    """The first 12 bytes of a joint payload: encapsulation header and stamp (sec, nanosec).
+def _payload_start(stamp: float) -> bytes:
+    """The first 12 bytes of a little-endian payload with a header stamped ``stamp`` [s].
 
     Raises:
         MessageError: for a stamp that is not a time (see ``stamp_to_time``).
@@ -455,7 +458,7 @@ class JointStateCodec(_JointCodec[JointState]):
 
     def encode(self, value: JointState) -> bytes:
         # The bus's own layout, one join: this runs for every joint state sent.
-        start = _joint_start(value.stamp)
+        start = _payload_start(value.stamp)
         finger = float(value.gripper) * FINGER_TRAVEL
         positions, velocities = value.positions, value.velocities
         # The usual little-endian float64 (6,) arrays are joined in as they are (their bytes are
@@ -510,7 +513,7 @@ class JointCommandCodec(_JointCodec[StampedJointCommand]):
 
     def encode(self, value: StampedJointCommand) -> bytes:
         # As JointStateCodec.encode, for every joint command sent.
-        start = _joint_start(value.stamp)
+        start = _payload_start(value.stamp)
         finger = float(value.gripper) * FINGER_TRAVEL
         positions = value.positions
         if type(positions) is not np.ndarray or positions.dtype is not _F64_LE or positions.shape != (_ARM,):
@@ -567,13 +570,6 @@ def _image_encoding(shape: tuple[int, ...], dtype: np.dtype[Any]) -> str:
     )
 
 
-_IMAGE_START = struct.Struct("<xBxxiI")
-"""Encapsulation header and stamp (sec, nanosec): the first 12 bytes of a message with a header."""
-_PACK_IMAGE_START = _IMAGE_START.pack
-_UNPACK_IMAGE_START = struct.Struct("<4siI").unpack_from
-"""(encapsulation header, sec, nanosec) of the first 12 bytes of a payload."""
-
-
 @functools.lru_cache(maxsize=64)
 def _image_head(frame_id: str, shape: tuple[int, ...], dtype: np.dtype[Any]) -> bytes:
     """An Image payload's bytes after the stamp and before the pixels (the same for every frame).
@@ -592,7 +588,7 @@ def _image_head(frame_id: str, shape: tuple[int, ...], dtype: np.dtype[Any]) -> 
     writer.u8(0)  # is_bigendian
     writer.u32(step)
     writer.u32(step * height)
-    return bytes(writer.buffer[_IMAGE_START.size :])
+    return bytes(writer.buffer[_START.size :])
 
 
 class _ImageFields(NamedTuple):
@@ -655,11 +651,7 @@ class ImageCodec(Codec[CameraImage]):
     def encode(self, value: CameraImage) -> bytes:
         data = value.data
         head = _image_head(value.frame_id, data.shape, data.dtype)
-        stamp = value.stamp
-        if 0.0 <= stamp < _MAX_STAMP:  # stamp_to_time's common case, inline
-            start = _PACK_IMAGE_START(1, *divmod(round(stamp * 1e9), 1_000_000_000))
-        else:
-            start = _PACK_IMAGE_START(1, *stamp_to_time(stamp))
+        start = _payload_start(value.stamp)
         # One copy of the pixels: join writes them straight from the array into the payload.
         try:
             return _join((start, head, data))
@@ -671,8 +663,8 @@ class ImageCodec(Codec[CameraImage]):
         layout = self._layouts.get(len(payload))
         if layout is not None:
             head, offset, dtype, shape, frame_id, depth = layout
-            if payload.startswith(head, _IMAGE_START.size):
-                encapsulation, sec, nanosec = _UNPACK_IMAGE_START(payload)
+            if payload.startswith(head, _START.size):
+                encapsulation, sec, nanosec = _UNPACK_START(payload)
                 if encapsulation == ENCAPSULATION_LE and sec >= 0 and nanosec <= _MAX_NANOSEC:
                     pixels = np.ndarray(shape, dtype, payload, offset)
                     if depth:
@@ -719,7 +711,7 @@ class ImageCodec(Codec[CameraImage]):
             layouts = self._layouts
             if len(layouts) >= _LAYOUTS_KEPT:
                 layouts.clear()
-            head = payload[_IMAGE_START.size : offset]
+            head = payload[_START.size : offset]
             layouts[len(payload)] = _ImageLayout(head, offset, dtype, shape, frame_id, encoding == "32FC1")
         return CameraImage(data=pixels, stamp=stamp, frame_id=frame_id)
 

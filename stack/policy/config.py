@@ -135,7 +135,8 @@ class TrainConfig:
     steps_per_epoch: int = 4000
     """Env steps per epoch, summed over the vector envs; the update's batch size."""
     num_envs: int = 1
-    """Environments stepped in parallel (one process each, gymnasium AsyncVectorEnv when > 1)."""
+    """Environments stepped in parallel; when > 1, env 0 in the trainer's process and each other in a
+    worker process (``stack.policy.vector.InlineVectorEnv``)."""
     out_dir: Path = Path("runs/ppo")
     """Folder of the run: checkpoint.pt, progress.csv, tb/ (TensorBoard), reward_curve.png."""
     resume: bool = False

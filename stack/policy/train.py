@@ -181,7 +181,7 @@ class SingleEnv:
 
 
 class VectorEnvs:
-    """``num_envs`` envs in one process each (gymnasium AsyncVectorEnv, reset in the same step)."""
+    """``num_envs`` envs: env 0 in this process, the others in workers (``InlineVectorEnv``)."""
 
     def __init__(self, make_env: EnvFactory, num_envs: int) -> None:
         # Only the success flag crosses the pipes: the parent gathers every info entry while the
