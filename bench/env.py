@@ -1,7 +1,7 @@
 """Environment steps per second: ``stack/ArmGrasp-v0`` against PyBullet's ``KukaCamGymEnv`` at 84 x 84.
 
 One of our steps is the whole task step: the action through the QP IK, physics for one control
-period (0.05 s, 12 DART steps), an 84 px RGB-D frame of the observation's camera (the wrist
+period (48 ms, 8 DART steps of 6 ms), an 84 px RGB-D frame of the observation's camera (the wrist
 camera), and the perception processor. The peer is PyBullet's camera grasping env with its camera
 set to 84 x 84, stepped the same way (uniform random actions, reset when an episode ends, resets
 counted in the time).

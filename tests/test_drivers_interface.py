@@ -94,7 +94,13 @@ def test_send_returns_the_clipped_command() -> None:
             arm.send(JointCommand(bad))
     with pytest.raises(DriverError, match="NaN"):
         arm.send(JointCommand(np.zeros(6), gripper=float("inf")))
+    with pytest.raises(DriverError, match="not a number"):
+        arm.send(JointCommand(np.zeros(6), gripper="open"))  # type: ignore[arg-type]
     assert len(arm.written) == 1
+    # Lists and integers are commands too; the gripper comes back a float, its range clipped.
+    sent = arm.send(JointCommand([0, 1, 2, 3, 4, 5], gripper=-2))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(sent.positions, np.clip(np.arange(6.0), -JOINT_LIMITS, JOINT_LIMITS))
+    assert sent.gripper == 0.0 and type(sent.gripper) is float
 
 
 def test_registry() -> None:

@@ -139,8 +139,10 @@ def test_the_draw_order_and_the_shared_draws_leave_every_frame_as_it_was(driver:
     plain = Renderer([world.arm, world.scene, world.object], RendererConfig(draw_first=()))
     names = [body.getName() for body in driver.renderer.bodies]
     assert names.index("table") < names.index("floor") < names.index("pedestal")
-    # The scene's three static bodies, all at the world origin, share one draw in either order.
-    assert len(driver.renderer._draws) == len(plain._draws) == len(plain.bodies) - 2
+    # The table and the floor, static boxes at the world origin one after the other, share a draw;
+    # in the plain order the pedestal, lit per fragment, comes between them.
+    assert len(driver.renderer._draws) == len(plain.bodies) - 1
+    assert len(plain._draws) == len(plain.bodies)
     rng = np.random.default_rng(3)
     q = world.joint_positions()
     try:
@@ -154,6 +156,34 @@ def test_the_draw_order_and_the_shared_draws_leave_every_frame_as_it_was(driver:
     finally:
         plain.close()
         driver.send(JointCommand(q, 1.0))
+
+
+def test_lighting_boxes_once_per_triangle_leaves_every_frame_as_it_was() -> None:
+    """Per-triangle light on the boxes against per-fragment light everywhere, lights and poses varied."""
+    config = SimConfig(randomization=RandomizationConfig(light=True, colors=True))
+    with SimDriver(config=config, seed=5) as sim:
+        sim.activate()
+        world = sim.world
+        per_fragment = Renderer([world.arm, world.scene, world.object], RendererConfig(facet_lighting=False))
+        rng = np.random.default_rng(5)
+        q = world.joint_positions()
+        try:
+            for seed in range(3):
+                sim.reset(seed=seed)  # a new light and new colours
+                per_fragment.refresh_colors()
+                per_fragment.set_light(sim.renderer.light)
+                for _ in range(3):
+                    sim.send(JointCommand(q + rng.uniform(-0.2, 0.2, 6), float(rng.uniform())))
+                    sim.step()
+                    for camera in ("wrist", "scene"):
+                        model = sim.camera(camera)
+                        frames = zip(sim.renderer.render(model), per_fragment.render(model), strict=True)
+                        for got, want in frames:
+                            np.testing.assert_array_equal(got, want)
+        finally:
+            per_fragment.close()
+        programs = {id(draw[0]) for draw in sim.renderer._draws}
+        assert len(programs) == 2 and len({id(draw[0]) for draw in per_fragment._draws}) == 1
 
 
 def test_renderers_in_one_process_take_turns_with_their_own_contexts() -> None:

@@ -45,6 +45,15 @@ def test_smooth_surfaces_share_vertices() -> None:
     assert len(mesh.positions) < 0.5 * mesh.triangles.size
 
 
+@pytest.mark.parametrize("name", sorted(PRIMITIVES))
+def test_only_flat_sided_meshes_are_faceted(name: str) -> None:
+    mesh, _ = PRIMITIVES[name]
+    assert mesh.is_faceted() == (name == "box")
+    turned = np.eye(4)
+    turned[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    assert mesh.transformed(turned).is_faceted() == (name == "box")
+
+
 def test_transformed_moves_positions_and_turns_normals() -> None:
     mesh = meshes.box(np.array([0.1, 0.1, 0.1]))
     transform = np.eye(4)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import abc
 import enum
+import math
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Self
@@ -142,9 +143,15 @@ class ArmDriver(abc.ABC):
         positions = np.asarray(command.positions, dtype=float)
         if positions.shape != self.lower.shape:
             raise DriverError(f"joint command has shape {positions.shape}, expected {self.lower.shape}")
-        if not (np.all(np.isfinite(positions)) and np.isfinite(command.gripper)):
+        try:
+            gripper = float(command.gripper)
+        except (TypeError, ValueError):
+            raise DriverError(f"gripper set-point {command.gripper!r} is not a number in [0, 1]") from None
+        # Runs for every command: plain min/max and one isfinite pass, a third of np.clip's time.
+        if not (math.isfinite(gripper) and np.isfinite(positions).all()):
             raise DriverError("joint command contains NaN or infinity; send finite set-points")
-        return JointCommand(np.clip(positions, self.lower, self.upper), float(np.clip(command.gripper, 0, 1)))
+        clipped = np.minimum(np.maximum(positions, self.lower), self.upper)
+        return JointCommand(clipped, min(max(gripper, 0.0), 1.0))
 
     def send(self, command: JointCommand) -> JointCommand:
         """Send a command and return the one actually sent, after clipping to the limits.

@@ -95,9 +95,16 @@ arm and the workspace box between about 1.2 and 2.0 m, so a 4 cm cube stands abo
 the table."""
 
 
+TIME_STEP = 0.006
+"""The task's physics step [s], 8 per control period: two thirds of the physics time of 4 ms steps,
+with grasps as good. On the 150 held-out episodes (``python bench/time_step.py --seeds 0 1 2``) the
+scripted baseline grasps 150/150 at 4 and 6 ms and 147/150 at 8 ms, the shipped policy (trained at
+4 ms) 147, 150 and 147; the fingers press 1.1, 1.7 and 2.2 mm into the cube (median)."""
+
+
 def _default_sim() -> SimConfig:
     # A 20 Hz policy rate: the servos (gain 12/s) cover about 45 % of each set-point step within a period.
-    return SimConfig(physics=PhysicsConfig(control_period=0.05), home_tcp=HOME_TCP)
+    return SimConfig(physics=PhysicsConfig(time_step=TIME_STEP, control_period=0.05), home_tcp=HOME_TCP)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ class PhysicsConfig:
     """DART's integration and the joint servos."""
 
     time_step: float = 0.004
-    """Physics step [s]; 1-4 ms keeps the grasp stable."""
+    """Physics step [s]; up to 6 ms keeps the grasp stable (the grasp task runs at 6 ms); from
+    8 ms grasped cubes begin to slip out (``bench/time_step.py``)."""
     control_period: float = 0.02
     """One control period [s]: ``SimDriver.step`` runs ``control_period / time_step`` physics steps."""
     gravity: Vec3 = (0.0, 0.0, -9.81)
@@ -168,6 +169,9 @@ class RendererConfig:
     """Colour of pixels that see nothing."""
     segments: int = 24
     """Facets around cylinders, cones, capsules and spheres."""
+    facet_lighting: bool = True
+    """Light boxes (each triangle one normal) once per triangle rather than per fragment: the same
+    pixels, a tenth off an 84 px wrist frame on llvmpipe."""
     draw_first: tuple[str, ...] = ("table",)
     """Bodies drawn before the other bodies of their skeleton. A surface that hides much of what lies
     behind it (the table hides most of the floor) spares the shading of the hidden fragments, which

@@ -51,6 +51,11 @@ class Mesh:
             self.triangles,
         )
 
+    def is_faceted(self) -> bool:
+        """Whether each triangle's three corners share one normal (a box, not a cylinder's side)."""
+        corners = self.normals[self.triangles]
+        return bool(np.all(corners == corners[:, :1]))
+
     def triangle_soup(self) -> NDArray[np.float64]:
         """Corner positions (t, 3, 3) of every triangle [m]."""
         result: NDArray[np.float64] = self.positions[self.triangles].astype(np.float64)

@@ -5,10 +5,11 @@ and uploaded into one vertex buffer, grouped by body. A frame then costs one wor
 per moving body, one batched matrix product on the CPU, one uniform and one draw call per body
 (static bodies at one pose share theirs), and two ``glReadPixels``. (A single draw indexing an
 array of body matrices per vertex is twice as slow on llvmpipe, which gathers such indexed
-uniforms vertex by vertex.) Bodies that hide much of the scene (``RendererConfig.draw_first``, the
-table) are drawn early, so the depth test rejects what they hide before it is shaded. The fragment
-shader writes the eye-space z-depth into a float colour attachment, so depth is metric without
-inverting the z-buffer.
+uniforms vertex by vertex.) Boxes, whose triangles each have one normal, are lit once per
+triangle, curved shapes per fragment. Bodies that hide much of the scene
+(``RendererConfig.draw_first``, the table) are drawn early, so the depth test rejects what they
+hide before it is shaded. The fragment shaders write the eye-space z-depth into a float colour
+attachment, so depth is metric without inverting the z-buffer.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from stack.sim_dart.exceptions import RendererError
 from stack.sim_dart.gl_context import GLContext, bare_function, create_context
 
 ShapeMesher = Callable[[Any, int], meshes.Mesh]
+_DrawCall = tuple["_Program", ctypes.c_void_p, int, ctypes.c_void_p]
+"""(program, body matrix pointer, index count, index byte offset)"""
 
 SHAPE_MESHERS: dict[str, ShapeMesher] = {
     "BoxShape": lambda shape, _: meshes.box(shape.getSize()),
@@ -42,13 +45,31 @@ SHAPE_MESHERS: dict[str, ShapeMesher] = {
 }
 """DART shape type name -> tessellation in the shape's frame."""
 
-_VERTEX_SHADER = """
+_SHADE = """
+uniform vec3 u_to_light;
+uniform float u_intensity;
+uniform float u_ambient;
+// Diffuse light on the side that faces the camera, whatever the mesh's winding.
+vec4 shade(vec3 normal, vec3 eye, vec4 color) {
+    vec3 n = normalize(normal);
+    if (dot(n, eye) > 0.0) n = -n;
+    float diffuse = max(dot(n, u_to_light), 0.0);
+    return vec4(min(color.rgb * (u_ambient + u_intensity * diffuse), 1.0), 1.0);
+}
+"""
+
+_INPUTS = """
 #version 330 core
 layout(location = 0) in vec3 a_position;
 layout(location = 1) in vec3 a_normal;
 layout(location = 2) in vec4 a_color;
 uniform mat4 u_eye_from_body;
 uniform mat4 u_projection;
+"""
+
+_SMOOTH_VERTEX_SHADER = (
+    _INPUTS
+    + """
 out vec3 v_normal;
 out vec3 v_eye;
 out vec4 v_color;
@@ -60,24 +81,50 @@ void main() {
     gl_Position = u_projection * eye;
 }
 """
+)
 
-_FRAGMENT_SHADER = """
-#version 330 core
+_SMOOTH_FRAGMENT_SHADER = (
+    "#version 330 core\n"
+    + _SHADE
+    + """
 in vec3 v_normal;
 in vec3 v_eye;
 in vec4 v_color;
-uniform vec3 u_to_light;
-uniform float u_intensity;
-uniform float u_ambient;
 layout(location = 0) out vec4 o_color;
 layout(location = 1) out float o_depth;
 void main() {
-    vec3 n = normalize(v_normal);
-    // Light the side that faces the camera, whatever the mesh's winding.
-    if (dot(n, v_eye) > 0.0) n = -n;
-    float diffuse = max(dot(n, u_to_light), 0.0);
-    o_color = vec4(min(v_color.rgb * (u_ambient + u_intensity * diffuse), 1.0), 1.0);
+    o_color = shade(v_normal, v_eye, v_color);
     o_depth = -v_eye.z;
+}
+"""
+)
+
+# A faceted triangle has one normal and one colour, so one lit colour: its provoking corner is
+# shaded and no fragment is lit again.
+_FACETED_VERTEX_SHADER = (
+    _INPUTS
+    + _SHADE
+    + """
+flat out vec4 v_color;
+out float v_depth;
+void main() {
+    vec4 eye = u_eye_from_body * vec4(a_position, 1.0);
+    v_color = shade(mat3(u_eye_from_body) * a_normal, eye.xyz, a_color);
+    v_depth = -eye.z;
+    gl_Position = u_projection * eye;
+}
+"""
+)
+
+_FACETED_FRAGMENT_SHADER = """
+#version 330 core
+flat in vec4 v_color;
+in float v_depth;
+layout(location = 0) out vec4 o_color;
+layout(location = 1) out float o_depth;
+void main() {
+    o_color = v_color;
+    o_depth = v_depth;
 }
 """
 
@@ -160,6 +207,14 @@ def _index_array(shapes: Sequence[VisualShape]) -> tuple[NDArray[np.uint32], lis
     return indices, list(zip(firsts.tolist(), counts.tolist(), strict=True))
 
 
+@dataclass(frozen=True)
+class _Program:
+    """A linked shader program and its uniforms' locations."""
+
+    id: int
+    uniforms: dict[str, int]
+
+
 class _Framebuffer:
     """An FBO with an RGBA8 colour, an R32F z-depth colour and a depth buffer, of one size."""
 
@@ -235,7 +290,7 @@ class Renderer:
         self._depth_one = np.ones(1, dtype=np.float32)
         self._depth_one_pointer = ctypes.c_void_p(self._depth_one.ctypes.data)
         self._framebuffers: dict[tuple[int, int], _Framebuffer] = {}
-        self._program = 0
+        self._programs: dict[bool, _Program] = {}  # by faceted
         self._vao = GL.glGenVertexArrays(1)
         self._vbo, self._ibo = GL.glGenBuffers(2)
         self.light = self.config.light
@@ -268,11 +323,14 @@ class Renderer:
         for i, body in enumerate(self.bodies):
             self._world_from_body[i] = body.getWorldTransform().matrix()
         self._eye_from_body = np.empty((len(self.bodies), 4, 4), dtype=np.float32)
-        if self._program == 0:
+        if not self._programs:
             self._compile()
         self._vertices = _vertex_array(self.shapes)
         indices, ranges = _index_array(self.shapes)
-        self._draws = self._draw_calls(ranges, {i for i, _ in self._moving})
+        faceted = [self.config.facet_lighting] * len(self.bodies)
+        for shape in self.shapes:
+            faceted[shape.body] = faceted[shape.body] and shape.mesh.is_faceted()
+        self._draws = self._draw_calls(ranges, {i for i, _ in self._moving}, faceted)
         gl.glBindVertexArray(self._vao)
         gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
         gl.glBufferData(gl.GL_ARRAY_BUFFER, self._vertices.nbytes, self._vertices, gl.GL_STATIC_DRAW)
@@ -285,18 +343,27 @@ class Renderer:
         self.set_light(self.light)
 
     def _draw_calls(
-        self, ranges: list[tuple[int, int]], moving: set[int]
-    ) -> list[tuple[ctypes.c_void_p, int, ctypes.c_void_p]]:
-        """One (matrix pointer, index count, index byte offset) per draw, in drawing order.
+        self, ranges: list[tuple[int, int]], moving: set[int], faceted: list[bool]
+    ) -> list[_DrawCall]:
+        """The draws, in drawing order.
 
-        Consecutive static bodies with the same world transform (the scene's, all fixed to the
-        world at its origin) share one draw: the same triangles in the same order, so the same
-        pixels, for one call fewer each.
+        A body whose shapes are all faceted (boxes) is lit once per triangle, the others per
+        fragment: a tenth off an 84 px frame of the wrist camera on llvmpipe. The smooth bodies
+        are drawn first, then the faceted, so the program changes once a frame; within each kind
+        the order stays, and so does every pixel where two bodies meet at one depth. Consecutive
+        static bodies with the same world transform and kind (the scene's, all fixed to the world
+        at its origin) share one draw: the same triangles in the same order, so the same pixels,
+        for one call fewer each.
         """
         address = self._eye_from_body.ctypes.data
         draws: list[tuple[int, int, int]] = []  # body, first index, count
         for body, (first, count) in enumerate(ranges):
-            if draws and body not in moving and draws[-1][0] not in moving:
+            if (
+                draws
+                and body not in moving
+                and draws[-1][0] not in moving
+                and faceted[body] == faceted[draws[-1][0]]
+            ):
                 last, last_first, last_count = draws[-1]
                 if last_first + last_count == first and np.array_equal(
                     self._world_from_body[last], self._world_from_body[body]
@@ -305,8 +372,10 @@ class Renderer:
                     continue
             draws.append((body, first, count))
         # Byte offsets into the index buffer, as the pointers glDrawElements takes.
+        draws.sort(key=lambda draw: faceted[draw[0]])
+        programs = self._programs
         return [
-            (ctypes.c_void_p(address + 64 * body), count, ctypes.c_void_p(4 * first))
+            (programs[faceted[body]], ctypes.c_void_p(address + 64 * body), count, ctypes.c_void_p(4 * first))
             for body, first, count in draws
         ]
 
@@ -325,30 +394,37 @@ class Renderer:
     def set_light(self, light: LightConfig) -> None:
         """Use ``light`` from the next frame on."""
         gl = self._gl
+        self.context.make_current()  # the uniforms go to this renderer's programs, not the current context's
         self.light = light
         direction = -np.asarray(light.direction, dtype=float)
         self._to_light = (direction / np.linalg.norm(direction)).astype(np.float32)
         self._camera = None  # the light in the eye frame goes with the camera's matrices
-        gl.glUseProgram(self._program)
-        gl.glUniform1f(self._uniforms["u_intensity"], light.intensity)
-        gl.glUniform1f(self._uniforms["u_ambient"], light.ambient)
+        for program in self._programs.values():
+            gl.glUseProgram(program.id)
+            gl.glUniform1f(program.uniforms["u_intensity"], light.intensity)
+            gl.glUniform1f(program.uniforms["u_ambient"], light.ambient)
 
     def _compile(self) -> None:
         gl = self._gl
         from OpenGL.GL import shaders
 
-        try:
-            program = shaders.compileProgram(
-                shaders.compileShader(_VERTEX_SHADER, gl.GL_VERTEX_SHADER),
-                shaders.compileShader(_FRAGMENT_SHADER, gl.GL_FRAGMENT_SHADER),
-                validate=False,
-            )
-        except (RuntimeError, shaders.ShaderCompilationError) as error:
-            raise RendererError(f"the renderer's shaders do not compile on this driver: {error}") from error
-        self._program = program
-        gl.glUseProgram(program)
         names = ("u_eye_from_body", "u_projection", "u_to_light", "u_intensity", "u_ambient")
-        self._uniforms = {name: gl.glGetUniformLocation(program, name) for name in names}
+        sources = {
+            False: (_SMOOTH_VERTEX_SHADER, _SMOOTH_FRAGMENT_SHADER),
+            True: (_FACETED_VERTEX_SHADER, _FACETED_FRAGMENT_SHADER),
+        }
+        for faceted, (vertex, fragment) in sources.items():
+            try:
+                program = shaders.compileProgram(
+                    shaders.compileShader(vertex, gl.GL_VERTEX_SHADER),
+                    shaders.compileShader(fragment, gl.GL_FRAGMENT_SHADER),
+                    validate=False,
+                )
+            except (RuntimeError, shaders.ShaderCompilationError) as error:
+                message = f"the renderer's shaders do not compile on this driver: {error}"
+                raise RendererError(message) from error
+            uniforms = {name: gl.glGetUniformLocation(program, name) for name in names}
+            self._programs[faceted] = _Program(int(program), uniforms)
 
     def _framebuffer(self, width: int, height: int) -> _Framebuffer:
         framebuffer = self._framebuffers.get((width, height))
@@ -381,14 +457,18 @@ class Renderer:
         clear(gl.GL_COLOR, 0, self._background_pointer)
         clear(gl.GL_COLOR, 1, self._far_pointer)
         clear(gl.GL_DEPTH, 0, self._depth_one_pointer)
-        self._use_program(self._program)
-        uniforms = self._uniforms
-        self._uniform_matrix(uniforms["u_projection"], 1, True, self._projection_pointer)
-        self._uniform3(uniforms["u_to_light"], *self._to_light_eye)  # the shader lights in the eye frame
+        use, upload, draw = self._use_program, self._uniform_matrix, self._draw
+        for program in self._programs.values():
+            use(program.id)
+            upload(program.uniforms["u_projection"], 1, True, self._projection_pointer)
+            self._uniform3(program.uniforms["u_to_light"], *self._to_light_eye)  # lit in the eye frame
         self._bind_vertex_array(self._vao)
-        location, upload, draw = uniforms["u_eye_from_body"], self._uniform_matrix, self._draw
         triangles, index_type = gl.GL_TRIANGLES, gl.GL_UNSIGNED_INT
-        for pointer, count, offset in self._draws:
+        current = None
+        for program, pointer, count, offset in self._draws:
+            if program is not current:
+                use(program.id)
+                location, current = program.uniforms["u_eye_from_body"], program
             upload(location, 1, True, pointer)
             draw(triangles, count, index_type, offset)
         self._read_buffer(gl.GL_COLOR_ATTACHMENT0)
