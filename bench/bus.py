@@ -24,8 +24,11 @@ changes during the run.
 Also measured: one-way throughput (samples/s received and decoded in ``--seconds``), the codec
 alone against rosbags' serializer, and the closed loop's achievable rate: the arm, IK and policy
 nodes as three processes in lockstep (every step a full state -> image -> policy -> IK -> command
-chain) and in real time at a requested rate. The loop's nodes default to the bus-only fakes of
-``tests/bus_fakes.py``; ``--loop-arm/--loop-ik/--loop-policy`` take the real nodes' command lines.
+chain) and in real time at a requested rate. In real time the arm node counts its ticks while an
+episode runs (a grasp's close, lift and hold and a reset take no commands) and how many of them
+took a fresh command: all of them, and the loop holds the rate with the policy in it. The loop's
+nodes default to the bus-only fakes of ``tests/bus_fakes.py``; ``--loop-arm/--loop-ik/--loop-policy``
+take the real nodes' command lines.
 
     python bench/bus.py            # table
     python bench/bus.py --json     # one JSON object
@@ -351,16 +354,23 @@ def measure_loop(
             "300",
         ]
         commands = {"arm": [*arm, *clock_args], "ik": ik, "policy": policy}
-        received, elapsed, overruns = _run_loop(commands, seconds, log_dir / f"loop-{clock}")
-        results[f"{clock}_hz"] = received / elapsed
+        counts, elapsed = _run_loop(commands, seconds, log_dir / f"loop-{clock}")
+        results[f"{clock}_hz"] = counts["received"] / elapsed
         if clock == "realtime":
             results["realtime_target_hz"] = realtime_hz
-            results["realtime_overruns"] = overruns
+            results["realtime_overruns"] = counts["overruns"]
+            results["realtime_fresh_tick_ratio"] = counts["fresh_ticks"] / max(counts["control_ticks"], 1)
     return results
 
 
-def _run_loop(commands: dict[str, list[str]], seconds: float, log_prefix: Path) -> tuple[int, float, int]:
-    """(fresh commands, seconds, overruns) of one run of the three nodes."""
+LOOP_COUNTS = ("received", "overruns", "control_ticks", "fresh_ticks")
+"""The arm node's counters a loop run reads, before and after (see ``ArmNode.status``)."""
+
+
+def _run_loop(
+    commands: dict[str, list[str]], seconds: float, log_prefix: Path
+) -> tuple[dict[str, int], float]:
+    """The arm node's counters over one run of the three nodes (``LOOP_COUNTS``), and its seconds."""
     endpoints = [free_endpoint() for _ in commands]
     processes = []
     for index, (name, argv) in enumerate(commands.items()):
@@ -399,11 +409,11 @@ def _run_loop(commands: dict[str, list[str]], seconds: float, log_prefix: Path) 
         _arm_status(watcher)
         resetter.start()
         time.sleep(1.0)  # the first episode under way
-        start_received, start = _arm_status(watcher)["received"], time.monotonic()
+        before, start = _arm_status(watcher), time.monotonic()
         time.sleep(seconds)
-        status = _arm_status(watcher)
+        after = _arm_status(watcher)
         # Fresh commands: each one went state -> image -> policy -> IK -> arm.
-        return status["received"] - start_received, time.monotonic() - start, status["overruns"]
+        return {key: after[key] - before[key] for key in LOOP_COUNTS}, time.monotonic() - start
     finally:
         stop.set()
         if resetter.is_alive():
@@ -495,6 +505,8 @@ def main() -> None:
         result["loop_hz"] = loop["realtime_hz"]
         result["loop_target_hz"] = loop["realtime_target_hz"]
         result["loop_overruns"] = loop["realtime_overruns"]
+        result["loop_fresh_tick_ratio"] = loop["realtime_fresh_tick_ratio"]
+        result["loop_control_hz"] = loop["realtime_fresh_tick_ratio"] * args.loop_hz
         result["loop_nodes"] = {"arm": args.loop_arm, "ik": args.loop_ik, "policy": args.loop_policy}
     if args.json:
         print(json.dumps(result))
@@ -527,8 +539,10 @@ def main() -> None:
     if "loop_hz" in result:
         print(
             f"\nclosed loop: lockstep {result['loop_lockstep_hz']:.0f} steps/s; realtime "
-            f"{result['loop_hz']:.1f} Hz of {result['loop_target_hz']:.0f} requested "
-            f"({result['loop_overruns']} overruns); nodes: {result['loop_nodes']}"
+            f"{result['loop_hz']:.1f} commands/s of {result['loop_target_hz']:.0f} Hz requested "
+            f"({result['loop_overruns']} overruns); while the policy drives, "
+            f"{result['loop_fresh_tick_ratio']:.1%} of the ticks take a fresh command "
+            f"({result['loop_control_hz']:.1f} Hz); nodes: {result['loop_nodes']}"
         )
 
 

@@ -84,9 +84,14 @@ def test_realtime_arm_follows_commands_and_holds_on_the_watchdog() -> None:
         stream(h, GOAL, 0.6)
         np.testing.assert_allclose(h.states[-1].positions, GOAL, atol=1e-3)
         assert h.resumes() >= 1
+        streamed = call(h.client.session, h.client.keys.srv_status)
+        assert 10 < streamed["fresh_ticks"] <= streamed["control_ticks"]
         stopped = time.monotonic()
         assert wait_until(lambda: "watchdog" in h.holds(), timeout=config.watchdog + 1.5)
         assert time.monotonic() - stopped < config.watchdog + 1.5
+        silent = call(h.client.session, h.client.keys.srv_status)  # ticks go on, none of them fresh
+        assert silent["fresh_ticks"] <= streamed["fresh_ticks"] + 2
+        assert silent["control_ticks"] >= streamed["control_ticks"] + 10
         held = h.states[-1].positions.copy()
         time.sleep(0.2)
         np.testing.assert_array_equal(h.states[-1].positions, held)  # holds still

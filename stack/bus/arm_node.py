@@ -193,6 +193,10 @@ class ArmNode:
         """Commands sent to the driver since the start (realtime: the newest again each tick)."""
         self.received = 0
         """Fresh valid commands taken in since the start."""
+        self.control_ticks = 0
+        """Realtime ticks taken while an episode ran (not in a grasp's or a reset's pause)."""
+        self.fresh_ticks = 0
+        """Of those, the ticks that took in a fresh command: the loop holds its rate while they are all."""
         self._episode_over = False
         self._overruns = 0
         self._stop = threading.Event()
@@ -272,8 +276,12 @@ class ArmNode:
         while not self._stop.is_set() and time.monotonic() < deadline:
             if max_steps is not None and ticks >= max_steps:
                 break
-            self._drain()
+            running = not self._episode_over
+            fresh = self._drain()
             self._control_step(self._decide())
+            if running:
+                self.control_ticks += 1
+                self.fresh_ticks += fresh
             ticks += 1
             next_tick += period
             if next_tick < time.monotonic() - period:  # more than a tick behind: count it, do not catch up
@@ -299,8 +307,12 @@ class ArmNode:
             else:
                 self._handle(item)
 
-    def _drain(self) -> None:
-        """Take in everything that arrived since the last tick (realtime); the newest command wins."""
+    def _drain(self) -> bool:
+        """Take in everything that arrived since the last tick (realtime); the newest command wins.
+
+        Returns whether a fresh valid command came.
+        """
+        fresh = False
         items, self._early = self._early, []
         while True:
             try:
@@ -314,6 +326,8 @@ class ArmNode:
                 self._invalid = None
                 self.received += 1
                 self.watchdog.feed()
+                fresh = True
+        return fresh
 
     def _run_lockstep(self, deadline: float, max_steps: int | None, start_commands: int) -> None:
         self.watchdog.feed()  # here: time since the current state was published without an answer
@@ -544,6 +558,8 @@ class ArmNode:
             "episode_over": self._episode_over,
             "commands": self.commands,
             "received": self.received,
+            "control_ticks": self.control_ticks,
+            "fresh_ticks": self.fresh_ticks,
             "overruns": self._overruns,
             "stamp": state.stamp if state is not None else None,
             "positions": state.positions.tolist() if state is not None else None,
