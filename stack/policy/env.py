@@ -136,7 +136,7 @@ class EnvConfig:
     render_size: int = 256
     """Side of the frame ``render()`` returns in ``rgb_array`` mode [px]."""
     sim: SimConfig = field(default_factory=_default_sim)
-    """The simulator: physics (one control period per step, 0.05 s by default), object placement
+    """The simulator: physics (one control period per step: 8 steps of ``TIME_STEP``), object placement
     (``object.margin`` from the box's sides), cameras, randomisation, home pose (``home_tcp``,
     ``HOME_TCP`` by default, gripper down)."""
     ik: IkConfig = field(default_factory=IkConfig)
