@@ -194,7 +194,7 @@ class ArmNode:
         self.received = 0
         """Fresh valid commands taken in since the start."""
         self.control_ticks = 0
-        """Realtime ticks taken while an episode ran (not in a grasp's or a reset's pause)."""
+        """Realtime ticks while commands drive the arm: from an episode's first command to its end."""
         self.fresh_ticks = 0
         """Of those, the ticks that took in a fresh command: the loop holds its rate while they are all."""
         self._episode_over = False
@@ -278,8 +278,9 @@ class ArmNode:
                 break
             running = not self._episode_over
             fresh = self._drain()
+            driven = running and self._command is not None
             self._control_step(self._decide())
-            if running:
+            if driven:
                 self.control_ticks += 1
                 self.fresh_ticks += fresh
             ticks += 1
