@@ -1,3 +1,5 @@
+import time
+
 import gymnasium as gym
 import numpy as np
 import point_env
@@ -72,6 +74,23 @@ def test_steps_equal_gymnasiums_async_vector_env_with_same_step_autoreset():
         ours.close()
         theirs.close()
     assert ended >= 3  # the autoreset path ran, with final_obs and final_info
+
+
+@pytest.mark.parametrize("spin", [0.0, 1e-4])
+def test_waits_longer_than_the_spin_block_and_give_the_same_steps(spin: float) -> None:
+    """Pauses past the polling time between steps (as during an update) leave the steps as they were."""
+    waiting, spinning = InlineVectorEnv([make_point] * 2, spin=spin), make_vector_env(make_point, 2)
+    rng = np.random.default_rng(1)
+    try:
+        _assert_same(waiting.reset(seed=3), spinning.reset(seed=3))
+        for k in range(6):
+            actions = rng.uniform(-1, 1, (2, 3)).astype(np.float32)
+            if k % 2:
+                time.sleep(0.01)  # longer than either side polls: both block, then wake
+            _assert_same(waiting.step(actions), spinning.step(actions))
+    finally:
+        waiting.close()
+        spinning.close()
 
 
 def test_int_seed_gives_each_env_its_own_and_a_wrong_count_is_refused():

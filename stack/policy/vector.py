@@ -13,6 +13,7 @@ Nothing here imports the simulator: any env factory works (the task, or a test's
 from __future__ import annotations
 
 import multiprocessing
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -84,7 +85,19 @@ def _step_and_reset(env: gym.Env, action: Any) -> StepResult:
     return obs, reward, terminated, truncated, info
 
 
-def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connection) -> None:
+SPIN = 0.002
+"""Seconds a pipe is polled before the wait blocks. A blocked process's core may sleep, and waking
+it costs tens of microseconds on a virtual machine; a vector step waits about a millisecond."""
+
+
+def _wait_readable(pipe: Connection, spin: float) -> None:
+    """Return once ``pipe`` has data, or after ``spin`` [s] of polling (the caller then blocks)."""
+    deadline = time.perf_counter() + spin
+    while not pipe.poll() and time.perf_counter() < deadline:
+        pass
+
+
+def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connection, spin: float) -> None:
     """Serve ``("reset", (seed, options))``, ``("step", action)`` and ``("close", None)`` on ``pipe``."""
     parent_end.close()
     env: gym.Env | None = None
@@ -92,6 +105,7 @@ def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connecti
         env = make_env()
         pipe.send(("ok", (env.observation_space, env.action_space, env.metadata)))
         while True:
+            _wait_readable(pipe, spin)
             command, data = pipe.recv()
             try:
                 if command == "step":
@@ -128,12 +142,14 @@ class InlineVectorEnv(gym.vector.VectorEnv):
     Args:
         env_fns: one env factory per env; all but the first must pickle (cloudpickle) under ``context``.
         context: multiprocessing start method of the workers; None is Python's default.
+        spin: seconds each side polls its pipe before it blocks (see :data:`SPIN`); 0 blocks at once.
     """
 
-    def __init__(self, env_fns: Sequence[EnvFactory], context: str | None = None) -> None:
+    def __init__(self, env_fns: Sequence[EnvFactory], context: str | None = None, spin: float = SPIN) -> None:
         if not env_fns:
             raise InvalidConfig("InlineVectorEnv needs at least one env factory")
         self.num_envs = len(env_fns)
+        self.spin = spin
         self._closed = False
         self._pipes: list[Connection] = []
         self._processes: list[multiprocessing.process.BaseProcess] = []
@@ -143,7 +159,7 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             process = ctx.Process(
                 target=_worker,
                 name=f"InlineVectorEnv-worker-{index}",
-                args=(CloudpickleWrapper(make_env), child_end, parent_end),
+                args=(CloudpickleWrapper(make_env), child_end, parent_end, spin),
                 daemon=True,
             )
             process.start()
@@ -244,6 +260,7 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         answers = []
         for index, pipe in enumerate(self._pipes, start=1):
             try:
+                _wait_readable(pipe, self.spin)
                 answers.append(pipe.recv())
             except (EOFError, OSError) as error:
                 raise self._died(index, error) from None
