@@ -349,8 +349,9 @@ class Renderer:
 
         A body whose shapes are all faceted (boxes) is lit once per triangle, the others per
         fragment: a tenth off an 84 px frame of the wrist camera on llvmpipe. The smooth bodies
-        are drawn first, then the faceted, so the program changes once a frame; within each kind
-        the order stays, and so does every pixel where two bodies meet at one depth. Consecutive
+        are drawn first, then the faceted, so the program changes once a frame. Within each kind
+        the order stays, and the bodies that meet at one depth are of one kind (the links and the
+        pedestal, the fingers and the cube), so every pixel stays as well. Consecutive
         static bodies with the same world transform and kind (the scene's, all fixed to the world
         at its origin) share one draw: the same triangles in the same order, so the same pixels,
         for one call fewer each.
@@ -371,9 +372,9 @@ class Renderer:
                     draws[-1] = (last, last_first, last_count + count)
                     continue
             draws.append((body, first, count))
-        # Byte offsets into the index buffer, as the pointers glDrawElements takes.
         draws.sort(key=lambda draw: faceted[draw[0]])
         programs = self._programs
+        # Byte offsets into the index buffer, as the pointers glDrawElements takes.
         return [
             (programs[faceted[body]], ctypes.c_void_p(address + 64 * body), count, ctypes.c_void_p(4 * first))
             for body, first, count in draws
