@@ -27,9 +27,8 @@ nodes as three processes in lockstep (every step a full state -> image -> policy
 chain) and in real time at a requested rate. In real time the arm node counts its ticks while the
 policy drives (from an episode's first command to its end: a reset and a grasp's close, lift and
 hold take none) and how many of them took a fresh command: all of them, and the loop holds the
-rate with the policy in it. The loop's
-nodes default to the bus-only fakes of ``tests/bus_fakes.py``; ``--loop-arm/--loop-ik/--loop-policy``
-take the real nodes' command lines.
+rate with the policy in it. The loop's nodes default to the bus-only fakes of
+``tests/bus_fakes.py``; ``--loop-arm/--loop-ik/--loop-policy`` take the real nodes' command lines.
 
     python bench/bus.py            # table
     python bench/bus.py --json     # one JSON object

@@ -31,9 +31,9 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 import torch
 
-from stack.policy.baselines import ScriptedPolicy
+from stack.policy.baselines import ScriptedPolicy, run_episode
 from stack.policy.env import ArmGraspEnv, EnvConfig, GraspResult
-from stack.policy.evaluate import SHIPPED_CHECKPOINT, episode_seeds, load_for_eval
+from stack.policy.evaluate import SHIPPED_CHECKPOINT, PolicyController, episode_seeds, load_for_eval
 
 
 class GraspMeter:
@@ -69,20 +69,12 @@ def run(time_step: float, seeds: list[int]) -> dict[str, Any]:
     for name in ("scripted", "policy"):
         env = ArmGraspEnv(config)
         meter = GraspMeter(env)
-        scripted = ScriptedPolicy(env)
-        successes = steps = 0
+        controller = ScriptedPolicy(env) if name == "scripted" else PolicyController(policy)
         start = time.perf_counter()
-        for seed in seeds:
-            obs, info = env.reset(seed=seed)
-            scripted.reset()
-            done = False
-            while not done:
-                action = scripted(obs, info) if name == "scripted" else policy(obs)
-                obs, _, terminated, truncated, info = env.step(action)
-                steps += 1
-                done = terminated or truncated
-            successes += bool(info["is_success"])
+        episodes = [run_episode(env, controller, seed) for seed in seeds]
         elapsed = time.perf_counter() - start
+        successes = sum(episode.success for episode in episodes)
+        steps = sum(episode.steps for episode in episodes)
         lifts = [g["lift"] for g in meter.grasps] or [float("nan")]
         depths = [g["depth"] for g in meter.grasps] or [float("nan")]
         row |= {
