@@ -22,9 +22,9 @@ payload, or read-only copies where the layout needs reordering.
 
 Speed: every sample is encoded, decoded and checked twice per control step, on a busy machine
 where what counts is how little Python runs per sample, so the bus's own layouts take a short
-path. A joint state is written as one join of its constant byte runs and its arrays, and read with
-one ``struct`` call and one sweep that compares every field with its lowest and highest accepted
-value; an image whose header bytes equal those of an earlier, fully checked frame of the same size
+path. A joint state is written as one join of its constant byte runs and its arrays' bytes, and
+read with one ``struct`` call and one sweep that compares every field with its lowest and highest
+accepted value; an image whose header bytes equal those of an earlier, fully checked frame of the same size
 is read after one comparison. Decoded values are filled in without the frozen dataclasses'
 ``__init__``. Anything else (a ROS 2 node's layout, big endian, a bad sample) goes through the
 field-by-field reader, which accepts exactly the same values and names the problem of a bad one
@@ -461,8 +461,8 @@ class JointStateCodec(_JointCodec[JointState]):
         start = _payload_start(value.stamp)
         finger = float(value.gripper) * FINGER_TRAVEL
         positions, velocities = value.positions, value.velocities
-        # The usual little-endian float64 (6,) arrays are joined in as they are (their bytes are
-        # the IEEE bits that struct's "<d" writes); anything else is converted or named.
+        # The usual little-endian float64 (6,) arrays go in as their bytes (the IEEE bits that
+        # struct's "<d" writes); anything else is converted or named.
         if type(positions) is not np.ndarray or positions.dtype is not _F64_LE or positions.shape != (_ARM,):
             positions = _arm_vector(positions, "joint positions")
         if (
@@ -473,11 +473,10 @@ class JointStateCodec(_JointCodec[JointState]):
             velocities = _arm_vector(velocities, "joint velocities")
         head, middle, tail = self.layout.constants
         fingers = _PACK_FINGERS(finger, finger)
-        try:
-            return _join((start, head, positions, fingers, middle, velocities, _STILL_FINGERS, tail))
-        except TypeError:  # an array that is not C-contiguous
-            positions, velocities = np.ascontiguousarray(positions), np.ascontiguousarray(velocities)
-            return _join((start, head, positions, fingers, middle, velocities, _STILL_FINGERS, tail))
+        # tobytes, not the arrays' buffers: 2-6 us less per round trip on a cold CPU (bench/bus.py).
+        return _join(
+            (start, head, positions.tobytes(), fingers, middle, velocities.tobytes(), _STILL_FINGERS, tail)
+        )
 
     def decode(self, payload: bytes) -> JointState:
         # The bus's own layout, inline: this runs for every joint state received. The value is
@@ -520,10 +519,7 @@ class JointCommandCodec(_JointCodec[StampedJointCommand]):
             positions = _arm_vector(positions, "joint positions")
         head, tail = self.layout.constants
         fingers = _PACK_FINGERS(finger, finger)
-        try:
-            return _join((start, head, positions, fingers, tail))
-        except TypeError:  # an array that is not C-contiguous
-            return _join((start, head, np.ascontiguousarray(positions), fingers, tail))
+        return _join((start, head, positions.tobytes(), fingers, tail))
 
     def decode(self, payload: bytes) -> StampedJointCommand:
         # As JointStateCodec.decode, for every joint command received.
