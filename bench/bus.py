@@ -26,9 +26,11 @@ alone against rosbags' serializer, and the closed loop's achievable rate: the ar
 nodes as three processes in lockstep (every step a full state -> image -> policy -> IK -> command
 chain) and in real time at a requested rate. In real time the arm node counts its ticks while the
 policy drives (from an episode's first command to its end: a reset and a grasp's close, lift and
-hold take none) and how many of them took a fresh command: all of them, and the loop holds the
-rate with the policy in it. The loop's nodes default to the bus-only fakes of
-``tests/bus_fakes.py``; ``--loop-arm/--loop-ik/--loop-policy`` take the real nodes' command lines.
+hold, which the task drives a tick at a time, take none) and how many of them took a fresh
+command: all of them, and the loop holds the rate with the policy in it. ``loop_hz`` is the
+commands taken in per second of those ticks; ``loop_commands_per_s`` over all the time. The
+loop's nodes default to the bus-only fakes of ``tests/bus_fakes.py``;
+``--loop-arm/--loop-ik/--loop-policy`` take the real nodes' command lines.
 
     python bench/bus.py            # table
     python bench/bus.py --json     # one JSON object
@@ -356,7 +358,13 @@ def measure_loop(
         commands = {"arm": [*arm, *clock_args], "ik": ik, "policy": policy}
         counts, elapsed = _run_loop(commands, seconds, log_dir / f"loop-{clock}")
         results[f"{clock}_hz"] = counts["received"] / elapsed
+        results[f"{clock}_episodes"] = counts["episodes"]
+        results[f"{clock}_successes"] = counts["successes"]
         if clock == "realtime":
+            # While the policy drives (control ticks): a reset and a grasp's periods take no command.
+            driven_s = max(counts["control_ticks"], 1) / realtime_hz
+            results["realtime_commands_per_s"] = results["realtime_hz"]
+            results["realtime_hz"] = counts["received"] / driven_s
             results["realtime_target_hz"] = realtime_hz
             results["realtime_overruns"] = counts["overruns"]
             results["realtime_fresh_tick_ratio"] = counts["fresh_ticks"] / max(counts["control_ticks"], 1)
@@ -370,17 +378,22 @@ LOOP_COUNTS = ("received", "overruns", "control_ticks", "fresh_ticks")
 def _run_loop(
     commands: dict[str, list[str]], seconds: float, log_prefix: Path
 ) -> tuple[dict[str, int], float]:
-    """The arm node's counters over one run of the three nodes (``LOOP_COUNTS``), and its seconds."""
+    """The arm node's counters over one run of the three nodes (``LOOP_COUNTS``), the episodes that
+    ended in it and their successes, and its seconds."""
     endpoints = [free_endpoint() for _ in commands]
     processes = []
     for index, (name, argv) in enumerate(commands.items()):
         bus = ["--listen", endpoints[index], *(a for e in endpoints[:index] for a in ("--connect", e))]
         processes.append(NodeProcess(name, [*argv, *bus], Path(f"{log_prefix}-{name}.log")).start())
     watcher = Node("bench-loop", BusConfig(connect=(endpoints[0],)))
-    ended, stop = threading.Event(), threading.Event()
+    ended, stop, measuring = threading.Event(), threading.Event(), threading.Event()
+    outcomes = {"episodes": 0, "successes": 0}
 
     def on_event(sample: Received[dict[str, Any]]) -> None:
         if sample.value.get("event") == "episode_end":
+            if measuring.is_set():
+                outcomes["episodes"] += 1
+                outcomes["successes"] += bool(sample.value.get("success"))
             ended.set()
 
     def episodes() -> None:
@@ -410,10 +423,13 @@ def _run_loop(
         resetter.start()
         time.sleep(1.0)  # the first episode under way
         before, start = _arm_status(watcher), time.monotonic()
+        measuring.set()
         time.sleep(seconds)
         after = _arm_status(watcher)
+        measuring.clear()
         # Fresh commands: each one went state -> image -> policy -> IK -> arm.
-        return {key: after[key] - before[key] for key in LOOP_COUNTS}, time.monotonic() - start
+        counts = {key: after[key] - before[key] for key in LOOP_COUNTS}
+        return counts | outcomes, time.monotonic() - start
     finally:
         stop.set()
         if resetter.is_alive():
@@ -503,9 +519,13 @@ def main() -> None:
         )
         result["loop_lockstep_hz"] = loop["lockstep_hz"]
         result["loop_hz"] = loop["realtime_hz"]
+        result["loop_commands_per_s"] = loop["realtime_commands_per_s"]
         result["loop_target_hz"] = loop["realtime_target_hz"]
         result["loop_overruns"] = loop["realtime_overruns"]
         result["loop_fresh_tick_ratio"] = loop["realtime_fresh_tick_ratio"]
+        for clock in ("lockstep", "realtime"):
+            result[f"loop_{clock}_episodes"] = loop[f"{clock}_episodes"]
+            result[f"loop_{clock}_successes"] = loop[f"{clock}_successes"]
         result["loop_control_hz"] = loop["realtime_fresh_tick_ratio"] * args.loop_hz
         result["loop_nodes"] = {"arm": args.loop_arm, "ik": args.loop_ik, "policy": args.loop_policy}
     if args.json:
@@ -538,11 +558,15 @@ def main() -> None:
         )
     if "loop_hz" in result:
         print(
-            f"\nclosed loop: lockstep {result['loop_lockstep_hz']:.0f} steps/s; realtime "
-            f"{result['loop_hz']:.1f} commands/s of {result['loop_target_hz']:.0f} Hz requested "
-            f"({result['loop_overruns']} overruns); while the policy drives, "
-            f"{result['loop_fresh_tick_ratio']:.1%} of the ticks take a fresh command "
-            f"({result['loop_control_hz']:.1f} Hz); nodes: {result['loop_nodes']}"
+            f"\nclosed loop: lockstep {result['loop_lockstep_hz']:.0f} steps/s; realtime, while the "
+            f"policy drives, {result['loop_hz']:.1f} commands/s of {result['loop_target_hz']:.0f} Hz "
+            f"requested, {result['loop_fresh_tick_ratio']:.1%} of the ticks with a fresh command "
+            f"({result['loop_control_hz']:.1f} Hz; {result['loop_commands_per_s']:.1f} commands/s over "
+            f"all the time, resets and grasps included; {result['loop_overruns']} overruns); "
+            f"episodes ended (successes): lockstep "
+            f"{result['loop_lockstep_episodes']} ({result['loop_lockstep_successes']}), realtime "
+            f"{result['loop_realtime_episodes']} ({result['loop_realtime_successes']}); "
+            f"nodes: {result['loop_nodes']}"
         )
 
 

@@ -14,11 +14,11 @@ import pytest
 from bus_fakes import HOME, FakeArm, FakeCameraArm, FakeTask
 from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
 
-from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode
+from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode, DrivingTask, EpisodeTask
 from stack.bus.exceptions import BusError, Problem, ServiceError
 from stack.bus.messages import ESTOP, EVENT, IMAGE, JOINT_COMMAND, JOINT_STATE, TARGET, StampedJointCommand
 from stack.bus.node import Node, call
-from stack.drivers.interface import ArmDriver, JointState
+from stack.drivers.interface import ArmDriver, JointCommand, JointState
 
 
 @dataclass
@@ -45,12 +45,13 @@ class Harness:
 
 @contextmanager
 def running_arm(
-    config: ArmNodeConfig, driver: ArmDriver | None = None, task: bool = False
+    config: ArmNodeConfig, driver: ArmDriver | None = None, task: bool | EpisodeTask = False
 ) -> Iterator[Harness]:
     hub, peer = hub_and_peer()
     fake = driver if driver is not None else FakeArm()
     assert isinstance(fake, FakeArm)
-    arm = ArmNode(fake, config, hub, task=FakeTask(fake) if task else None)
+    episodes = FakeTask(fake) if task is True else task or None
+    arm = ArmNode(fake, config, hub, task=episodes)
     client = Node("client", peer)
     harness = Harness(arm, fake, client)
     keys = client.keys
@@ -193,3 +194,133 @@ def test_target_is_published_at_each_reset() -> None:
         call(h.client.session, h.client.keys.srv_reset, {"seed": 1})
         assert wait_until(lambda: targets)
         np.testing.assert_array_equal(targets[0], [0.5, 0.0, 0.1])
+
+
+SQUEEZE = HOME + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.2])
+"""The set-point of FakeGrasp's phase (gripper closed), unlike any command the tests stream."""
+
+
+@dataclass
+class RecordingArm(FakeArm):
+    """A FakeArm that keeps every set-point it was sent."""
+
+    sent: list[tuple[float, float]] = field(default_factory=list)
+    """(joint 6 [rad], gripper) of each set-point, in order."""
+
+    def _write(self, command: JointCommand) -> None:
+        super()._write(command)
+        self.sent.append((float(command.positions[5]), float(command.gripper)))
+
+
+@dataclass
+class FakeGrasp:
+    """A DrivingTask: after ``reach`` steps it drives the arm to SQUEEZE for ``periods`` periods."""
+
+    arm: FakeArm
+    reach: int = 5
+    periods: int = 10
+    paced: bool = False
+    steps: int = 0
+    driven: int = 0
+    started: bool = False
+    phase_stamps: list[float] = field(default_factory=list)
+    """Stamps of the states after each period of the phase."""
+
+    @property
+    def driving(self) -> bool:
+        return self.started and self.driven < self.periods
+
+    def reset(self, seed: int | None) -> dict[str, Any]:
+        self.arm.reset(seed)
+        self.steps, self.driven, self.started = 0, 0, False
+        self.phase_stamps.clear()
+        return {}
+
+    def after_step(self, state: JointState) -> dict[str, Any] | None:
+        if not self.started:
+            self.steps += 1
+            if self.steps < self.reach:
+                return None
+            self.started = True
+            self.arm.send(JointCommand(SQUEEZE, 0.0))
+            if self.paced:
+                return None
+            for _ in range(self.periods):
+                self.arm.step()
+            self.driven = self.periods
+            return {"success": True, "driven": self.driven}
+        self.driven += 1
+        self.phase_stamps.append(state.stamp)
+        if self.driven < self.periods:
+            self.arm.send(JointCommand(SQUEEZE, 0.0))
+            return None
+        return {"success": True, "driven": self.driven}
+
+    def abort(self, reason: str) -> dict[str, Any]:
+        self.driven = self.periods
+        return {"success": False, "aborted": reason}
+
+
+def ended(h: Harness) -> list[dict[str, Any]]:
+    return [e for e in list(h.events) if e["event"] == "episode_end"]
+
+
+def test_realtime_a_task_drives_its_phase_a_tick_at_a_time_while_commands_wait() -> None:
+    driver = RecordingArm()
+    task = FakeGrasp(driver, reach=15)
+    assert isinstance(task, DrivingTask)
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=2.0), driver, task) as h:
+        assert task.paced, "the node paces a driving task in real time"
+        call(h.client.session, h.client.keys.srv_reset, {"seed": 0})
+        assert wait_until(lambda: any(e["event"] == "episode_start" for e in h.events))
+        deadline = time.monotonic() + 10.0
+        while not ended(h) and time.monotonic() < deadline:  # the policy sends throughout the phase
+            h.command(GOAL)
+            time.sleep(0.01)
+        assert ended(h) and ended(h)[-1]["success"] is True and ended(h)[-1]["driven"] == task.periods
+        # Every period of the phase was published as it happened.
+        assert len(task.phase_stamps) == task.periods
+        assert wait_until(lambda: set(task.phase_stamps) <= {state.stamp for state in h.states})
+        # From the phase's start, the task's set-points and then the hold where the arm is (gripper
+        # closed as the task left it) only: none of the streamed commands (joint 6 at 0, gripper open).
+        start = driver.sent.index((SQUEEZE[5], 0.0))
+        assert start > 0 and all(q6 > 0.19 and gripper == 0.0 for q6, gripper in driver.sent[start:])
+        assert wait_until(lambda: "episode_over" in h.holds())
+        np.testing.assert_allclose(h.states[-1].positions, SQUEEZE, atol=1e-2)
+        # Only the ticks before the phase are the policy's.
+        assert 0 < call(h.client.session, h.client.keys.srv_status)["control_ticks"] <= task.reach
+
+
+def test_realtime_the_estop_ends_a_phase_the_task_drives() -> None:
+    driver = RecordingArm()
+    task = FakeGrasp(driver, periods=10_000)
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=2.0), driver, task) as h:
+        call(h.client.session, h.client.keys.srv_reset, {"seed": 0})
+        assert wait_until(lambda: any(e["event"] == "episode_start" for e in h.events))
+        stream(h, GOAL, 0.1, period=0.01)
+        assert wait_until(lambda: task.driven >= 3)  # the fake's gripper has closed by now
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(True))
+        assert wait_until(lambda: ended(h))
+        assert ended(h)[-1]["success"] is False and ended(h)[-1]["aborted"] == "estop"
+        assert not task.driving and task.driven == task.periods
+        assert wait_until(lambda: "estop" in h.holds())
+        held = h.states[-1].positions.copy()
+        time.sleep(0.1)
+        np.testing.assert_allclose(h.states[-1].positions, held, atol=1e-9)  # holds where it was
+        assert driver.sent[-1][1] == pytest.approx(0.0), "the hold keeps the task's gripper"
+
+
+def test_lockstep_runs_a_task_driven_phase_within_the_step() -> None:
+    driver = RecordingArm()
+    task = FakeGrasp(driver)
+    with running_arm(ArmNodeConfig(clock=ClockMode.LOCKSTEP, watchdog=5.0), driver, task) as h:
+        assert not task.paced
+        reply = call(h.client.session, h.client.keys.srv_reset, {"seed": 0})
+        assert wait_until(lambda: h.states[-1].stamp == reply["stamp"])  # commands answer this state
+        for _ in range(task.reach):
+            count = len(h.states)
+            h.command(GOAL)
+            assert wait_until(functools.partial(more_than, h.states, count))
+        assert wait_until(lambda: ended(h))
+        assert ended(h)[-1]["driven"] == task.periods and ended(h)[-1]["steps"] == task.reach
+        assert driver.time == pytest.approx((task.reach + task.periods) * driver.period)

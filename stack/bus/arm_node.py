@@ -12,6 +12,11 @@ Clock modes:
 - ``lockstep``: the arm moves only when a command arrives that answers the current state (its
   stamp equals the state's), so an episode is the same whatever the processes' timing.
 
+A :class:`DrivingTask` may drive the arm itself through a phase of an episode (the grasp after a
+reach): in lockstep within the step that starts it, in real time a control period per tick, the
+node stepping and publishing (commands from the bus unused meanwhile) and the emergency stop
+ending the phase.
+
 Safety: the arm holds its position (the set-point becomes the measured position at the moment the
 hold began) when no command has arrived for ``watchdog`` seconds, while the emergency stop is
 engaged, after an invalid command (until a valid one), and after the episode ended (until a
@@ -114,6 +119,27 @@ class EpisodeTask(Protocol):
         """Called after each control step; an info dict (e.g. ``{"success": True}``) ends the episode."""
 
 
+@runtime_checkable
+class DrivingTask(EpisodeTask, Protocol):
+    """An :class:`EpisodeTask` that drives the arm itself through a phase of an episode (a grasp).
+
+    In lockstep the phase runs within the step that starts it. In real time (``paced``) it takes a
+    control period a tick: the node sends nothing of its own, steps the simulator, publishes the
+    state and calls ``after_step``, which sends the phase's next set-point; so the phase is seen on
+    the bus as it happens, and the emergency stop ends it within a tick (:meth:`abort`).
+    """
+
+    paced: bool
+    """Set by the arm node: True in real time, where a phase runs a control period per tick."""
+
+    @property
+    def driving(self) -> bool:
+        """Whether a paced phase has started and not ended: the task drives the arm."""
+
+    def abort(self, reason: str) -> dict[str, Any]:
+        """End the paced phase now; returns the info that ends the episode."""
+
+
 @dataclass(frozen=True)
 class ArmNodeConfig:
     """Options of the arm node."""
@@ -162,6 +188,9 @@ class ArmNode:
         self.driver = driver
         self.config = config if config is not None else ArmNodeConfig()
         self.task = task
+        self._driving_task = task if isinstance(task, DrivingTask) else None
+        if self._driving_task is not None:
+            self._driving_task.paced = self.config.clock is ClockMode.REALTIME
         self._camera = driver if (self.config.camera and isinstance(driver, Camera)) else None
         self._stepped = driver if isinstance(driver, Stepped) else None
         if self.config.clock is ClockMode.LOCKSTEP and self._stepped is None:
@@ -278,11 +307,16 @@ class ArmNode:
                 break
             running = not self._episode_over
             fresh = self._drain()
-            driven = running and self._command is not None
-            self._control_step(self._decide())
-            if driven:
-                self.control_ticks += 1
-                self.fresh_ticks += fresh
+            if self._task_drives():
+                self._task_period()
+            else:
+                driven = running and self._command is not None
+                self._control_step(self._decide())
+                if driven:
+                    self.control_ticks += 1
+                    self.fresh_ticks += fresh
+                if self._task_drives():  # the step started a phase that the task drives
+                    self._command = None  # a hold from now on keeps the task's gripper, not the policy's
             ticks += 1
             next_tick += period
             if next_tick < time.monotonic() - period:  # more than a tick behind: count it, do not catch up
@@ -322,7 +356,7 @@ class ArmNode:
                 break
         for item in items:
             command = self._handle(item)
-            if command is not None and self._accept(command):
+            if command is not None and not self._task_drives() and self._accept(command):
                 self._command = command
                 self._invalid = None
                 self.received += 1
@@ -421,8 +455,41 @@ class ArmNode:
             return self._command
         return None
 
-    def _control_step(self, command: JointCommand | None) -> None:
-        """Send ``command`` (hold when None), step a simulator one period, publish the state."""
+    def _task_drives(self) -> bool:
+        return self._driving_task is not None and self._driving_task.driving and not self._episode_over
+
+    def _task_period(self) -> None:
+        """A tick of a phase the task drives (real time): step, publish, judge; the estop ends it."""
+        assert self._driving_task is not None
+        if self.estop.engaged:
+            self._end_episode(self._driving_task.abort("estop"))
+            self._control_step(None)
+        else:
+            self._control_step(None, send=False)
+
+    def _control_step(self, command: JointCommand | None, send: bool = True) -> None:
+        """Send ``command`` (hold when None; nothing unless ``send``), step one period, publish the state."""
+        if send:
+            self._send(command)
+        if self._stepped is not None:
+            self._stepped.step()
+        self.steps += 1
+        state = self._publish_state()
+        if self.task is not None and not self._episode_over:
+            info = self.task.after_step(state)
+            if info is not None:
+                self._end_episode(info)
+
+    def _end_episode(self, info: dict[str, Any]) -> None:
+        self._episode_over = True
+        # The node's own fields win over a task's keys of the same name.
+        ends = {**info, "episode": self.episode, "seed": self.seed, "steps": self.steps}
+        self.node.event("episode_end", **ends)
+        self._command = None  # the hold keeps the gripper as it is (closed on an object after a grasp)
+        self._set_hold(HoldReason.EPISODE_OVER, "episode ended")
+
+    def _send(self, command: JointCommand | None) -> None:
+        """Send ``command`` to the driver, or the hold set-point when None (or refused)."""
         if command is not None and self.estop.engaged:
             command = None  # the latch may have closed since the decision
         if command is not None:
@@ -435,18 +502,6 @@ class ArmNode:
                 command = None
         if command is None:
             self._send_hold()
-        if self._stepped is not None:
-            self._stepped.step()
-        self.steps += 1
-        state = self._publish_state()
-        if self.task is not None and not self._episode_over:
-            info = self.task.after_step(state)
-            if info is not None:
-                self._episode_over = True
-                # The node's own fields win over a task's keys of the same name.
-                ends = {**info, "episode": self.episode, "seed": self.seed, "steps": self.steps}
-                self.node.event("episode_end", **ends)
-                self._set_hold(HoldReason.EPISODE_OVER, "episode ended")
 
     def _send_hold(self) -> None:
         if self._hold_command is None or self.driver.state is not LifecycleState.ACTIVE:

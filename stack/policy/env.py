@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Generator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -391,6 +392,23 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         Runs the physics for up to ``close_time + squeeze_time + lift_time + hold_time`` [s] of
         simulated time, one control period at a time, the arm driven through the same IK.
         """
+        periods = self.grasp_periods()
+        while True:
+            try:
+                next(periods)
+            except StopIteration as done:
+                result: GraspResult = done.value
+                return result
+            self.sim.step()
+
+    def grasp_periods(self) -> Generator[None, None, GraspResult]:
+        """:meth:`grasp`, one control period at a time: it yields where the simulator is to step.
+
+        The caller steps the simulator once after each yield (the real-time arm node does it once
+        a tick, publishing the state between); the generator returns the grasp's result. The grasp
+        sends its own set-points (closing, then the lift through the IK), so nothing else may
+        drive the arm meanwhile. Stepped through at once, it is :meth:`grasp`, step for step.
+        """
         g = self.config.grasp
         period = self.config.control_period
         sim = self.sim
@@ -398,20 +416,20 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         q = sim.read_state().positions
         sim.send(JointCommand(q, 0.0))
         for _ in range(math.ceil(g.close_time / period)):
-            sim.step()
+            yield
             if self._fingers_touch():
                 break
         for _ in range(math.ceil(g.squeeze_time / period)):
-            sim.step()
+            yield
         start = sim.tcp_pose()[:3, 3].copy()
         lift_steps = max(1, math.ceil(g.lift_time / period))
         for k in range(1, lift_steps + 1):
             goal = start + np.array([0.0, 0.0, g.lift_height * k / lift_steps])
             q = sim.read_state().positions
             sim.send(JointCommand(q + self.ik.solve_to_target(q, goal).dq, 0.0))
-            sim.step()
+            yield
         for _ in range(math.ceil(g.hold_time / period)):
-            sim.step()
+            yield
         lift = float(sim.object_pose()[2, 3]) - start_height
         held = sim.is_held()
         return GraspResult(lift=lift, held=held, success=held and lift >= g.success_lift)

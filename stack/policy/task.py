@@ -9,27 +9,44 @@ bus ends where the same episode ends in one process.
 
 from __future__ import annotations
 
+from collections.abc import Generator
 from typing import Any
 
 from stack.drivers.interface import JointState
-from stack.policy.env import ArmGraspEnv, EnvConfig
+from stack.policy.env import ArmGraspEnv, EnvConfig, GraspResult
 from stack.policy.rewards import StepOutcome
 
 
 class GraspTask:
-    """Episode logic of ``stack/ArmGrasp-v0`` over a driver that the arm node steps."""
+    """Episode logic of ``stack/ArmGrasp-v0`` over a driver that the arm node steps.
+
+    A ``stack.bus.arm_node.DrivingTask``: the grasp after a reach runs within that step in
+    lockstep, and a control period per tick in real time (``paced``), where the node publishes
+    the states of the close, lift and hold as they happen and the emergency stop ends the grasp.
+    Both run the same periods (``ArmGraspEnv.grasp_periods``), so both grasp alike.
+    """
 
     def __init__(self, config: EnvConfig | None = None) -> None:
         self.env = ArmGraspEnv(config)
         self.steps = 0
+        self.paced = False
+        """Whether the grasp runs a control period per ``after_step`` (set by the arm node)."""
+        self._grasp: Generator[None, None, GraspResult] | None = None
+        self._reached: dict[str, Any] = {}
 
     @property
     def driver(self) -> Any:
         """The simulator the arm node drives (the environment's own)."""
         return self.env.sim
 
+    @property
+    def driving(self) -> bool:
+        """Whether a paced grasp is under way: it sends the set-points, the node only steps."""
+        return self._grasp is not None
+
     def reset(self, seed: int | None) -> dict[str, Any]:
         """Start the episode the environment starts from ``seed``; returns the target [m, world]."""
+        self._stop_grasp()
         _, info = self.env.reset(seed=seed)
         self.steps = 0
         target = self.env.sim.object_pose()[:3, 3]
@@ -37,15 +54,40 @@ class GraspTask:
 
     def after_step(self, state: JointState) -> dict[str, Any] | None:
         """After a control step: None while the episode runs, else how it ended (grasping on reach)."""
+        if self._grasp is not None:
+            return self._grasp_period()
         self.steps += 1
         outcome, tcp, dis = self.env.judge(self.steps)
         if outcome is StepOutcome.RUNNING:
             return None
         result: dict[str, Any] = {"outcome": outcome.value, "dis": dis}
         result["tcp"] = [float(v) for v in tcp]
-        if outcome is StepOutcome.REACHED:
+        if outcome is not StepOutcome.REACHED:
+            return result | {"success": False}
+        if not self.paced:
             grasp = self.env.grasp()
-            result.update(success=grasp.success, lift=grasp.lift, held=grasp.held)
-        else:
-            result["success"] = False
-        return result
+            return result | {"success": grasp.success, "lift": grasp.lift, "held": grasp.held}
+        self._reached = result
+        self._grasp = self.env.grasp_periods()
+        return self._grasp_period()  # sends the closing set-point; the next ticks step the grasp
+
+    def abort(self, reason: str) -> dict[str, Any]:
+        """End a paced grasp now (the arm node holds the arm where it is): an unsuccessful episode."""
+        self._stop_grasp()
+        return self._reached | {"success": False, "aborted": reason}
+
+    def _grasp_period(self) -> dict[str, Any] | None:
+        """Run the grasp up to its next step: None, or when it has ended, the episode's info."""
+        assert self._grasp is not None
+        try:
+            next(self._grasp)
+        except StopIteration as done:
+            self._grasp = None
+            grasp: GraspResult = done.value
+            return self._reached | {"success": grasp.success, "lift": grasp.lift, "held": grasp.held}
+        return None
+
+    def _stop_grasp(self) -> None:
+        if self._grasp is not None:
+            self._grasp.close()
+            self._grasp = None
