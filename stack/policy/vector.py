@@ -14,6 +14,7 @@ Nothing here imports the simulator: any env factory works (the task, or a test's
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import time
 import traceback
@@ -100,6 +101,7 @@ def _wait_readable(pipe: Connection, spin: float) -> None:
         pass
 
 
+_join = b"".join
 _RAW_STEP = b"S"
 """First byte of a step command sent as the action's raw bytes (a pickle starts with 0x80)."""
 
@@ -126,8 +128,9 @@ def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connecti
     """Serve ``("reset", (seed, options))``, ``("step", action)`` and ``("close", None)`` on ``pipe``.
 
     A step's action may come as raw bytes (``_RAW_STEP``), and a step's observation goes back as
-    raw bytes after an ``("ok_obs", (reward, terminated, truncated, info))`` header, when they fit
-    the env's Box spaces: pickling a small array costs more than the step's other messaging.
+    raw bytes after a pickled ``("ok_obs", (reward, terminated, truncated, info))`` header, in the
+    same message, when they fit the env's Box spaces: pickling a small array costs more than the
+    step's other messaging.
     """
     parent_end.close()
     env: gym.Env | None = None
@@ -157,8 +160,9 @@ def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connecti
                 pipe.send(("error", (repr(error), traceback.format_exc())))
                 continue
             if command == "step" and _fits(result[0], observations):
-                pipe.send(("ok_obs", result[1:]))
-                pipe.send_bytes(result[0].reshape(-1).view(np.uint8))  # flat: its length in bytes
+                # One message, so that the parent never waits between a header and its observation.
+                header = ForkingPickler.dumps(("ok_obs", result[1:]))
+                pipe.send_bytes(_join((header, result[0].reshape(-1).view(np.uint8))))
             else:
                 pipe.send(("ok", result))
     except Exception as error:  # The env could not be made: say why, then stop.
@@ -307,11 +311,12 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         for index, pipe in enumerate(self._pipes, start=1):
             try:
                 _wait_readable(pipe, self.spin)
-                status, payload = pipe.recv()
-                if status == "ok_obs" and self._observations is not None:  # the observation's bytes follow
+                message = pipe.recv_bytes()
+                status, payload = ForkingPickler.loads(message)  # ignores the bytes after the pickle
+                if status == "ok_obs" and self._observations is not None:  # the observation's bytes end it
                     dtype, shape = self._observations
-                    obs = np.empty(shape, dtype)
-                    pipe.recv_bytes_into(obs.reshape(-1).view(np.uint8))
+                    size = dtype.itemsize * math.prod(shape)
+                    obs = np.frombuffer(message, dtype, offset=len(message) - size).reshape(shape)
                     status, payload = "ok", (obs, *payload)
                 answers.append((status, payload))
             except (EOFError, OSError) as error:
