@@ -324,3 +324,19 @@ def test_lockstep_runs_a_task_driven_phase_within_the_step() -> None:
         assert wait_until(lambda: ended(h))
         assert ended(h)[-1]["driven"] == task.periods and ended(h)[-1]["steps"] == task.reach
         assert driver.time == pytest.approx((task.reach + task.periods) * driver.period)
+
+
+def test_realtime_a_phase_that_starts_under_the_estop_ends_without_moving_the_arm() -> None:
+    driver = RecordingArm()
+    task = FakeGrasp(driver, reach=10)  # the task counts held ticks too: it starts while e-stopped
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=2.0), driver, task) as h:
+        reply = call(h.client.session, h.client.keys.srv_reset, {"seed": 0})
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(True))
+        assert wait_until(lambda: ended(h))
+        assert task.started and ended(h)[-1]["aborted"] == "estop"
+        start = driver.sent.index((SQUEEZE[5], 0.0))
+        assert driver.sent[start + 1][1] == 1.0, "the hold replaced the phase's set-point"
+        time.sleep(0.1)
+        episode = [state.positions for state in list(h.states) if state.stamp >= reply["stamp"]]
+        assert len(episode) > task.reach
+        np.testing.assert_array_equal(episode[-1], episode[0])  # never stepped toward SQUEEZE

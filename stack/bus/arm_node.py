@@ -459,7 +459,10 @@ class ArmNode:
         return self._driving_task is not None and self._driving_task.driving and not self._episode_over
 
     def _task_period(self) -> None:
-        """A tick of a phase the task drives (real time): step, publish, judge; the estop ends it."""
+        """A tick of a phase the task drives (real time): step, publish, judge; the estop ends it.
+
+        Under the estop the hold replaces the task's last set-point before the simulator steps.
+        """
         assert self._driving_task is not None
         if self.estop.engaged:
             self._end_episode(self._driving_task.abort("estop"))
