@@ -186,6 +186,22 @@ def test_lockstep_needs_a_driver_that_steps() -> None:
         ArmNode(Hardware(), ArmNodeConfig(clock=ClockMode.LOCKSTEP), hub)
 
 
+def test_realtime_warns_when_a_tick_steps_the_simulator_faster_than_the_wall_clock(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    @dataclass
+    class Simulator(FakeArm):
+        @property
+        def control_period(self) -> float:
+            return 0.048
+
+    hub, _ = hub_and_peer()
+    for period, warned in ((0.02, True), (0.048, False)):
+        caplog.clear()
+        ArmNode(Simulator(), ArmNodeConfig(period=period), hub).close()
+        assert ("runs 2.40 x the wall clock (--period 0.048" in caplog.text) == warned, caplog.text
+
+
 def test_target_is_published_at_each_reset() -> None:
     with running_arm(ArmNodeConfig(period=0.02), FakeCameraArm(), task=True) as h:
         targets: list[np.ndarray] = []

@@ -4,7 +4,7 @@ import pytest
 from stack.drivers.interface import ArmDriver, DriverError, JointCommand, LifecycleError, LifecycleState
 from stack.drivers.registry import make_driver
 from stack.robot.dh import JOINT_LIMITS
-from stack.sim_dart.config import RandomizationConfig, SimConfig
+from stack.sim_dart.config import PhysicsConfig, RandomizationConfig, SimConfig
 from stack.sim_dart.driver import SimDriver
 from stack.sim_dart.exceptions import SimConfigError
 
@@ -106,3 +106,13 @@ def test_randomisation_is_off_by_default_and_seeded_when_on() -> None:
         varied.reset(9)
         np.testing.assert_array_equal(varied.render("scene")[0], first)
         np.testing.assert_array_equal(varied.camera("scene").world_from_camera, moved)
+
+
+def test_a_step_advances_the_control_period_in_whole_physics_steps() -> None:
+    physics = PhysicsConfig(time_step=0.006, control_period=0.05)  # the task's: 8 steps, 48 ms
+    with SimDriver(config=SimConfig(physics=physics), seed=0) as sim:
+        assert sim.control_period == pytest.approx(0.048)
+        sim.reset(0)
+        for _ in range(5):
+            sim.step()
+        assert sim.read_state().stamp == pytest.approx(5 * sim.control_period)

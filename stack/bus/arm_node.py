@@ -149,7 +149,8 @@ class ArmNodeConfig:
     clock: ClockMode = ClockMode.REALTIME
     """``realtime`` (paced to the wall clock) or ``lockstep`` (a step per command)."""
     period: float = 0.05
-    """Control period [s]: the tick of the realtime loop, and one ``step()`` of a simulator."""
+    """Control period [s]: the tick of the realtime loop. A simulator's ``step()`` advances its own
+    control period, which this equals for the simulated time to keep to the wall clock."""
     watchdog: float = 0.5
     """Hold after this long without a command [s]; in lockstep also the state's republish interval."""
     camera: bool = True
@@ -199,6 +200,17 @@ class ArmNode:
             )
         self.node = Node(self.config.name, bus)
         self.log = self.node.log
+        simulated = getattr(self._stepped, "control_period", None)
+        if self.config.clock is ClockMode.REALTIME and isinstance(simulated, float):
+            if abs(simulated - self.config.period) > 0.01 * simulated:
+                self.log.warning(
+                    "each tick of %.4g s steps the simulator %.4g s: its time runs %.2f x the wall "
+                    "clock (--period %.4g runs it in real time)",
+                    self.config.period,
+                    simulated,
+                    simulated / self.config.period,
+                    simulated,
+                )
         keys = self.node.keys
         self.watchdog = Watchdog(self.config.watchdog)
         self.estop = EstopLatch()

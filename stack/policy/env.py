@@ -178,7 +178,7 @@ class EnvConfig:
     @property
     def control_period(self) -> float:
         """Simulated time of one step [s]."""
-        return self.sim.physics.steps_per_control * self.sim.physics.time_step
+        return self.sim.physics.stepped_period
 
     @property
     def task_ik(self) -> IkConfig:

@@ -59,6 +59,11 @@ class PhysicsConfig:
         """Physics steps in one control period."""
         return max(1, round(self.control_period / self.time_step))
 
+    @property
+    def stepped_period(self) -> float:
+        """Simulated time of one ``SimDriver.step`` [s]: ``control_period`` rounded to whole physics steps."""
+        return self.steps_per_control * self.time_step
+
 
 @dataclass(frozen=True)
 class ObjectConfig:

@@ -144,6 +144,11 @@ class SimDriver(ArmDriver):
         nodes = (body.getShapeNode(k) for k in range(body.getNumShapeNodes()))
         return [node for node in nodes if node.hasVisualAspect()]
 
+    @property
+    def control_period(self) -> float:
+        """Simulated time of one :meth:`step` [s] (``PhysicsConfig.stepped_period``)."""
+        return self.config.physics.stepped_period
+
     def step(self) -> None:
         """Physics for one control period (``PhysicsConfig.control_period``); the arm tracks its set-points.
 
