@@ -17,7 +17,10 @@ this process while env 1 steps in a worker; same-step autoreset; only the ``is_s
 passed on), beside gymnasium's ``AsyncVectorEnv`` (a worker process per env, observations through
 shared memory, the same autoreset and info); both count env steps (two per vector step).
 ``vector_parent_cpu_ms`` is this process's CPU time per vector step of ``AsyncVectorEnv``, spent
-while its workers wait. The breakdown of our step is measured
+while its workers wait. For reference, two env processes without a vector env (``EnvPair``): in
+lockstep through a shared-memory spin barrier (no messages; the least a lockstep vector waits)
+and free-running (what the two cores give two envs at all); ``vector_2_of_lockstep_pair`` is the
+2-env vector's rate over the lockstep pair's, median of the rounds. The breakdown of our step is measured
 inside real steps under the same random actions: each part's median time per step [ms], and
 ``rest_ms``, the env's own code between them (action check, outcome, reward, info).
 
@@ -37,12 +40,15 @@ import contextlib
 import importlib
 import importlib.util
 import json
+import multiprocessing
 import os
 import platform
 import sys
 import time
 import types
 from collections.abc import Callable
+from multiprocessing import shared_memory
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +130,83 @@ def _vector_stepper(
         envs.step(rng.uniform(-1, 1, (n, 3)).astype(np.float32))
 
     return step, envs.close
+
+
+class EnvPair:
+    """Two env processes and no vector env: what two envs reach on this machine, for reference.
+
+    Each process steps its own task env with uniform random actions for the given time. In
+    lockstep each waits after every step until the other has finished the same step (a spin on
+    two shared-memory counters, no messages): the least any lockstep vector env waits. Free, they
+    never wait: what the two cores give two envs at all.
+    """
+
+    def __init__(self, seed: int) -> None:
+        ctx: Any = multiprocessing.get_context("forkserver")
+        self.counters = shared_memory.SharedMemory(create=True, size=8 * 5)
+        self._view = np.ndarray((5,), np.int64, self.counters.buf)  # step 0, step 1, ready 0, 1, stop
+        self.pipes: list[Connection] = []
+        self.processes = []
+        for index in range(2):
+            parent_end, child_end = ctx.Pipe()
+            process = ctx.Process(
+                target=_pair_worker, args=(index, self.counters.name, child_end, seed + index), daemon=True
+            )
+            process.start()
+            self.pipes.append(parent_end)
+            self.processes.append(process)
+
+    def rate(self, seconds: float, lockstep: bool) -> float:
+        """Env steps per second of the two together, over ``seconds``."""
+        self._view[:] = 0
+        for pipe in self.pipes:
+            pipe.send((seconds, lockstep))
+        return float(sum(pipe.recv() for pipe in self.pipes))
+
+    def close(self) -> None:
+        for pipe in self.pipes:
+            pipe.send(None)
+        for process in self.processes:
+            process.join(timeout=10)
+        del self._view
+        self.counters.close()
+        self.counters.unlink()
+
+
+def _pair_worker(index: int, counters_name: str, pipe: Connection, seed: int) -> None:
+    env = ArmGraspEnv()
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    counters = shared_memory.SharedMemory(name=counters_name)
+    shared = np.ndarray((5,), np.int64, counters.buf)
+    mine, other, stop = index, 1 - index, 4
+
+    def step() -> None:
+        *_, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        if terminated or truncated:
+            env.reset()
+
+    while (command := pipe.recv()) is not None:
+        seconds, lockstep = command
+        for _ in range(20):  # warm
+            step()
+        shared[2 + mine] = 1
+        while shared[2 + other] == 0:
+            pass
+        steps, start = 0, time.perf_counter()
+        while not shared[stop]:
+            step()
+            steps += 1
+            if index == 0 and time.perf_counter() - start >= seconds:
+                shared[stop] = 1  # env 0 keeps the time; env 1 stops when it sees this
+            if lockstep:
+                shared[mine] = steps
+                while shared[other] < steps and not shared[stop]:
+                    pass
+        pipe.send(steps / (time.perf_counter() - start))
+    del shared
+    counters.close()
+    env.close()
 
 
 def load_kuka_cam_env() -> type:
@@ -221,11 +304,16 @@ def main() -> None:
         "gymnasium_async_steps_per_s_2_vector": (gymnasium_vector, 2),
     }
     built = {name: (make(args.seed), per_call) for name, (make, per_call) in contenders.items()}
-    rates: dict[str, list[float]] = {name: [] for name in contenders}
+    pair = EnvPair(args.seed + 10)
+    pairs = {"pair_lockstep_steps_per_s": True, "pair_free_steps_per_s": False}
+    rates: dict[str, list[float]] = {name: [] for name in (*contenders, *pairs)}
     cpu_rates: dict[str, list[float]] = {name: [] for name in contenders}
-    order = list(contenders)
+    order = [*contenders, *pairs]
     for _ in range(args.rounds):
         for name in order:
+            if name in pairs:
+                rates[name].append(pair.rate(args.seconds, lockstep=pairs[name]))
+                continue
             (step, _), per_call = built[name]
             wall, cpu = rate(step, args.seconds, per_call)
             rates[name].append(wall)
@@ -233,11 +321,20 @@ def main() -> None:
         order.reverse()
     for (_, close), _ in built.values():
         close()
+    pair.close()
 
     ours, peer = "env_steps_per_s", "pybullet_kukacam84_steps_per_s"
     result: dict[str, Any] = {name: float(np.median(values)) for name, values in rates.items()}
     result["ratio_vs_pybullet_kukacam84"] = float(np.median(np.divide(rates[ours], rates[peer])))
-    result["vector_2_scaling"] = float(np.median(np.divide(rates["env_steps_per_s_2_vector"], rates[ours])))
+    for name, key in (
+        ("env_steps_per_s_2_vector", "vector_2_scaling"),
+        ("pair_lockstep_steps_per_s", "pair_lockstep_scaling"),
+        ("pair_free_steps_per_s", "pair_free_scaling"),
+    ):
+        result[key] = float(np.median(np.divide(rates[name], rates[ours])))
+    result["vector_2_of_lockstep_pair"] = float(
+        np.median(np.divide(rates["env_steps_per_s_2_vector"], rates["pair_lockstep_steps_per_s"]))
+    )
     # The vector's work runs in its worker processes, whose CPU time this process does not see.
     for name in (ours, peer):
         result[name.replace("_per_s", "_per_cpu_s")] = float(np.median(cpu_rates[name]))
@@ -258,7 +355,7 @@ def main() -> None:
         print(json.dumps(result))
         return
     print(f"{'contender':36s} {'steps/s':>9s}   rounds")
-    for name in contenders:
+    for name in rates:
         print(f"{name:36s} {result[name]:9.1f}   {result['rounds'][name]}")
     print(f"ours / PyBullet KukaCamGymEnv 84 px: {result['ratio_vs_pybullet_kukacam84']:.1f} x")
     print(
@@ -270,6 +367,11 @@ def main() -> None:
         f"2-env vector / 1 env: {result['vector_2_scaling']:.2f} x; gymnasium's AsyncVectorEnv "
         f"{result['gymnasium_async_2_scaling']:.2f} x (its parent's CPU "
         f"{result['vector_parent_cpu_ms']:.3f} ms per vector step)"
+    )
+    print(
+        f"two env processes, no vector env: lockstep {result['pair_lockstep_scaling']:.2f} x, free "
+        f"{result['pair_free_scaling']:.2f} x one env; the 2-env vector reaches "
+        f"{result['vector_2_of_lockstep_pair']:.0%} of the lockstep pair"
     )
     print(
         "our step's parts [ms, median]: " + ", ".join(f"{k} {v:.3f}" for k, v in result["breakdown"].items())
