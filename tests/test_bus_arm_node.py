@@ -315,6 +315,7 @@ def test_realtime_the_estop_ends_a_phase_the_task_drives() -> None:
         assert wait_until(lambda: any(e["event"] == "episode_start" for e in h.events))
         stream(h, GOAL, 0.1, period=0.01)
         assert wait_until(lambda: task.driven >= 3)  # the fake's gripper has closed by now
+        assert call(h.client.session, h.client.keys.srv_status)["task_drives"] is True
         h.client.session.put(h.client.keys.estop, ESTOP.encode(True))
         assert wait_until(lambda: ended(h))
         assert ended(h)[-1]["success"] is False and ended(h)[-1]["aborted"] == "estop"

@@ -627,6 +627,7 @@ class ArmNode:
             "seed": self.seed,
             "steps": self.steps,
             "episode_over": self._episode_over,
+            "task_drives": self._task_drives(),
             "commands": self.commands,
             "received": self.received,
             "control_ticks": self.control_ticks,
