@@ -1,4 +1,9 @@
+import os
+import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -178,3 +183,67 @@ def test_one_env_needs_no_worker():
         assert envs.step(np.zeros((1, 3), np.float32))[1].shape == (1,)
     finally:
         envs.close()
+
+
+class BigInfo(gym.Wrapper):
+    """Puts an array far bigger than a worker's shared block into every step's info."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "big": np.full(1 << 20, float(reward))}
+
+
+def make_big_info() -> gym.Env:
+    return BigInfo(gym.make(POINT))
+
+
+def test_an_answer_too_big_for_the_shared_block_comes_whole_over_the_pipe():
+    ours = InlineVectorEnv([make_big_info] * 2)
+    theirs = gym.vector.AsyncVectorEnv([make_big_info] * 2, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    try:
+        rng = np.random.default_rng(4)
+        _assert_same(ours.reset(seed=2), theirs.reset(seed=2))
+        for _ in range(25):  # an episode ends on the way: final_obs and final_info come along
+            actions = rng.uniform(-1, 1, (2, 3)).astype(np.float32)
+            _assert_same(ours.step(actions), theirs.step(actions))
+    finally:
+        ours.close()
+        theirs.close()
+
+
+PARENT = """
+import sys, time
+sys.path.insert(0, {tests!r})
+import gymnasium as gym, numpy as np, point_env
+from stack.policy.vector import InlineVectorEnv
+envs = InlineVectorEnv([lambda: gym.make("point_env:PointTarget-v0")] * 2)
+envs.reset(seed=0)
+envs.step(np.zeros((2, 3), np.float32))
+print(envs._processes[0].pid, flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_worker_leaves_when_its_parent_is_killed(tmp_path):
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT.format(tests=str(Path(__file__).parent)))
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        worker = int(parent.stdout.readline())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and _running(worker):
+            time.sleep(0.05)
+        assert not _running(worker), "the worker outlived its parent"
+    finally:
+        parent.kill()
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False

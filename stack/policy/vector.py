@@ -5,9 +5,12 @@ processes: on the 2-core machine two envs then keep both cores busy, where gymna
 ``AsyncVectorEnv`` (a worker per env) also wakes a third, waiting process on every step and
 spends part of each step's time on the pipes and on waking the workers (``python bench/env.py``
 runs both). Its steps are gymnasium's same-step autoreset, the observations, rewards, ends and
-infos the same as ``AsyncVectorEnv``'s (tests/test_policy_vector.py). A step's action and
-observation cross the pipes as raw bytes when they are arrays of the env's Box spaces (3-5 % more
-steps per second with two task envs than pickling them), anything else pickled.
+infos the same as ``AsyncVectorEnv``'s (tests/test_policy_vector.py).
+
+A step crosses to a worker and back through a block of shared memory per worker: the action and
+the observation as raw bytes when they are arrays of the env's Box spaces, the rest of the
+answer pickled, and a semaphore each way that both sides poll for ``spin`` seconds before they
+block. Anything that does not fit (another command, a big info) takes the worker's pipe.
 
 Nothing here imports the simulator: any env factory works (the task, or a test's toy env).
 """
@@ -90,24 +93,28 @@ def _step_and_reset(env: gym.Env, action: Any) -> StepResult:
 
 
 SPIN = 0.002
-"""Seconds a pipe is polled before the wait blocks. A blocked process's core may sleep, and waking
-it costs tens of microseconds on a virtual machine; a vector step waits about a millisecond."""
+"""Seconds a side polls for the other's answer before the wait blocks. A blocked process's core may
+sleep, and waking it costs tens of microseconds on a virtual machine; a vector step waits about a
+millisecond."""
+
+_POLL = 0.5
+"""Seconds a blocked wait sleeps before it checks that the other side is still there."""
 
 
-def _wait_readable(pipe: Connection, spin: float) -> None:
-    """Return once ``pipe`` has data, or after ``spin`` [s] of polling (the caller then blocks)."""
+def _wait(semaphore: Any, spin: float, alive: Callable[[], bool]) -> bool:
+    """Take ``semaphore``: polled for ``spin`` [s], then blocking; False once ``alive()`` is False."""
     deadline = time.perf_counter() + spin
-    while not pipe.poll() and time.perf_counter() < deadline:
-        pass
-
-
-_join = b"".join
-_RAW_STEP = b"S"
-"""First byte of a step command sent as the action's raw bytes (a pickle starts with 0x80)."""
+    while not semaphore.acquire(False):
+        if time.perf_counter() > deadline:
+            while not semaphore.acquire(timeout=_POLL):
+                if not alive():
+                    return False
+            return True
+    return True
 
 
 def _array_layout(space: gym.Space[Any]) -> tuple[np.dtype[Any], tuple[int, ...]] | None:
-    """(dtype, shape) of a Box space, whose arrays cross the pipes as raw bytes; None for other spaces."""
+    """(dtype, shape) of a Box space, whose arrays cross as raw bytes; None for other spaces."""
     if isinstance(space, gym.spaces.Box):
         return space.dtype, space.shape
     return None
@@ -124,28 +131,72 @@ def _fits(value: Any, layout: tuple[np.dtype[Any], tuple[int, ...]] | None) -> b
     )
 
 
-def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connection, spin: float) -> None:
-    """Serve ``("reset", (seed, options))``, ``("step", action)`` and ``("close", None)`` on ``pipe``.
+_STEP, _PIPE = 1, 2
+"""What a worker is woken for: a step whose action is in shared memory, or a message on its pipe."""
+_ON_PIPE = -1
+"""Answer length that says the answer is on the pipe (it did not fit the shared block)."""
 
-    A step's action may come as raw bytes (``_RAW_STEP``), and a step's observation goes back as
-    raw bytes after a pickled ``("ok_obs", (reward, terminated, truncated, info))`` header, in the
-    same message, when they fit the env's Box spaces: pickling a small array costs more than the
-    step's other messaging.
+
+class _Channel:
+    """One worker's block of shared memory, read and written as NumPy views by both sides.
+
+    Layout: command (int64), answer length (int64), the action's bytes, the observation's bytes,
+    then room for a pickled answer. Made before the worker starts (it inherits the block).
+    """
+
+    def __init__(self, ctx: Any, action: tuple[np.dtype[Any], tuple[int, ...]] | None, obs: Any) -> None:
+        self.action_layout, self.obs_layout = action, obs
+        self.action_bytes = _nbytes(action)
+        self.obs_bytes = _nbytes(obs)
+        self.room = 2 * self.obs_bytes + 65536  # a reset's info, a final observation and info
+        self.block = ctx.RawArray("B", 16 + self.action_bytes + self.obs_bytes + self.room)
+        self.go, self.done = ctx.Semaphore(0), ctx.Semaphore(0)
+
+    def views(self) -> tuple[NDArray[np.int64], NDArray[Any] | None, NDArray[Any] | None, memoryview]:
+        """(command and answer length, action, observation, answer room): views of the block."""
+        raw = np.frombuffer(self.block, np.uint8)
+        head = raw[:16].view(np.int64)
+        at = 16
+        action = obs = None
+        if self.action_layout is not None:
+            action = (
+                raw[at : at + self.action_bytes].view(self.action_layout[0]).reshape(self.action_layout[1])
+            )
+        at += self.action_bytes
+        if self.obs_layout is not None:
+            dtype, shape = self.obs_layout
+            obs = raw[at : at + self.obs_bytes].view(dtype).reshape(shape)
+        at += self.obs_bytes
+        return head, action, obs, memoryview(self.block).cast("B")[at:]
+
+
+def _nbytes(layout: tuple[np.dtype[Any], tuple[int, ...]] | None) -> int:
+    return 0 if layout is None else layout[0].itemsize * math.prod(layout[1])
+
+
+def _worker(
+    make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connection, channel: _Channel, spin: float
+) -> None:
+    """Serve steps through ``channel`` and ``("reset", (seed, options))`` / ``("close", None)`` on ``pipe``.
+
+    Woken by ``channel.go``: for ``_STEP`` the action is in the block; for ``_PIPE`` the command
+    waits on the pipe. The answer goes in the block (``("ok_obs", (reward, terminated, truncated,
+    info))`` with the observation in its place, or any ``(status, payload)`` pickled), or on the
+    pipe when it does not fit, and ``channel.done`` says it is there.
     """
     parent_end.close()
+    head, action_view, obs_view, room = channel.views()
+    parent = multiprocessing.parent_process()
+    parent_alive = parent.is_alive if parent is not None else lambda: True
     env: gym.Env | None = None
     try:
         env = make_env()
         pipe.send(("ok", (env.observation_space, env.action_space, env.metadata)))
-        actions, observations = _array_layout(env.action_space), _array_layout(env.observation_space)
-        while True:
-            _wait_readable(pipe, spin)
-            message = pipe.recv_bytes()
-            if actions is not None and message[:1] == _RAW_STEP:
-                dtype, shape = actions
-                command, data = "step", np.frombuffer(message, dtype, offset=1).reshape(shape).copy()
+        while _wait(channel.go, spin, parent_alive):
+            if head[0] == _STEP and action_view is not None:
+                command, data = "step", action_view.copy()
             else:
-                command, data = ForkingPickler.loads(message)
+                command, data = pipe.recv()
             try:
                 if command == "step":
                     result: Any = _step_and_reset(env, data)
@@ -156,18 +207,24 @@ def _worker(make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connecti
                     break
                 else:
                     raise PolicyError(f"unknown vector env command {command!r}")
+                if command == "step" and obs_view is not None and _fits(result[0], channel.obs_layout):
+                    obs_view[...] = result[0]
+                    answer = ForkingPickler.dumps(("ok_obs", result[1:]))
+                else:
+                    answer = ForkingPickler.dumps(("ok", result))
             except Exception as error:  # Reported to the parent, which raises it.
-                pipe.send(("error", (repr(error), traceback.format_exc())))
-                continue
-            if command == "step" and _fits(result[0], observations):
-                # One message, so that the parent never waits between a header and its observation.
-                header = ForkingPickler.dumps(("ok_obs", result[1:]))
-                pipe.send_bytes(_join((header, result[0].reshape(-1).view(np.uint8))))
-            else:
-                pipe.send(("ok", result))
+                answer = ForkingPickler.dumps(("error", (repr(error), traceback.format_exc())))
+            if len(answer) <= len(room):
+                room[: len(answer)] = answer
+                head[1] = len(answer)
+                channel.done.release()
+            else:  # said first: the parent must be reading before the pipe fills
+                head[1] = _ON_PIPE
+                channel.done.release()
+                pipe.send_bytes(answer)
     except Exception as error:  # The env could not be made: say why, then stop.
         pipe.send(("error", (repr(error), traceback.format_exc())))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, EOFError, OSError):
         pass
     finally:
         if env is not None:
@@ -186,7 +243,8 @@ class InlineVectorEnv(gym.vector.VectorEnv):
     Args:
         env_fns: one env factory per env; all but the first must pickle (cloudpickle) under ``context``.
         context: multiprocessing start method of the workers; None is Python's default.
-        spin: seconds each side polls its pipe before it blocks (see :data:`SPIN`); 0 blocks at once.
+        spin: seconds each side polls for the other's answer before it blocks (see :data:`SPIN`);
+            0 blocks at once.
     """
 
     def __init__(self, env_fns: Sequence[EnvFactory], context: str | None = None, spin: float = SPIN) -> None:
@@ -197,22 +255,38 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         self._closed = False
         self._pipes: list[Connection] = []
         self._processes: list[multiprocessing.process.BaseProcess] = []
+        self._channels: list[_Channel] = []
+        self._views: list[tuple[NDArray[np.int64], NDArray[Any] | None, NDArray[Any] | None, memoryview]] = []
+        # Env 0 first: its spaces size the workers' shared blocks.
+        self.env = env_fns[0]()
+        self.single_observation_space = self.env.observation_space
+        self.single_action_space = self.env.action_space
+        self._actions = _array_layout(self.single_action_space)
+        self._observations = _array_layout(self.single_observation_space)
         ctx: Any = multiprocessing.get_context(context)  # typeshed's BaseContext lacks Process
-        for index, make_env in enumerate(env_fns[1:], start=1):
-            parent_end, child_end = ctx.Pipe()
-            process = ctx.Process(
-                target=_worker,
-                name=f"InlineVectorEnv-worker-{index}",
-                args=(CloudpickleWrapper(make_env), child_end, parent_end, spin),
-                daemon=True,
-            )
-            process.start()
-            child_end.close()
-            self._pipes.append(parent_end)
-            self._processes.append(process)
         try:
-            self.env = env_fns[0]()
-            for index, (observation_space, action_space, _) in enumerate(self._receive(), start=1):
+            for index, make_env in enumerate(env_fns[1:], start=1):
+                channel = _Channel(ctx, self._actions, self._observations)
+                parent_end, child_end = ctx.Pipe()
+                process = ctx.Process(
+                    target=_worker,
+                    name=f"InlineVectorEnv-worker-{index}",
+                    args=(CloudpickleWrapper(make_env), child_end, parent_end, channel, spin),
+                    daemon=True,
+                )
+                process.start()
+                child_end.close()
+                self._pipes.append(parent_end)
+                self._processes.append(process)
+                self._channels.append(channel)
+                self._views.append(channel.views())
+            for index, pipe in enumerate(self._pipes, start=1):
+                status, payload = self._read_pipe(index, pipe)
+                if status == "error":
+                    raise PolicyError(
+                        f"env {index} (in its worker process) raised {payload[0]}:\n{payload[1]}"
+                    )
+                observation_space, action_space, _ = payload
                 if observation_space != self.env.observation_space or action_space != self.env.action_space:
                     raise InvalidConfig(
                         f"env {index} has spaces {observation_space}, {action_space}; env 0 has "
@@ -221,10 +295,6 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         except BaseException:
             self.close()
             raise
-        self.single_observation_space = self.env.observation_space
-        self.single_action_space = self.env.action_space
-        self._actions = _array_layout(self.single_action_space)
-        self._observations = _array_layout(self.single_observation_space)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = {**self.env.metadata, "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
@@ -252,12 +322,24 @@ class InlineVectorEnv(gym.vector.VectorEnv):
     ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Step every env with its row of ``actions``; the workers step while this process steps env 0."""
         self._send("step", list(actions[1:]))
-        results = [self._local(lambda: _step_and_reset(self.env, actions[0])), *self._receive()]
+        local = self._local(lambda: _step_and_reset(self.env, actions[0]))
+        rows = None
+        if _fits(local[0], self._observations):  # the batch is filled in place, env 0's row first
+            assert self._observations is not None
+            dtype, shape = self._observations
+            batch = np.empty((self.num_envs, *shape), dtype)
+            batch[0] = local[0]
+            rows = list(batch)
+        results = [local, *self._receive(rows=rows)]
+        if rows is not None:
+            for row, result in zip(rows[1:], results[1:], strict=True):
+                if result[0] is not row:  # an observation that came pickled
+                    row[...] = result[0]
         infos: dict[str, Any] = {}
         for index, result in enumerate(results):
             infos = self._add_info(infos, result[4], index)
         return (
-            np.stack([r[0] for r in results]),
+            batch if rows is not None else np.stack([r[0] for r in results]),
             np.array([r[1] for r in results], dtype=np.float64),
             np.array([r[2] for r in results], dtype=np.bool_),
             np.array([r[3] for r in results], dtype=np.bool_),
@@ -269,11 +351,13 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         if self._closed:
             return
         self._closed = True
-        for pipe in self._pipes:
+        for pipe, channel, (head, *_) in zip(self._pipes, self._channels, self._views, strict=True):
             try:
                 pipe.send(("close", None))
             except OSError:  # the worker is gone already
                 pass
+            head[0] = _PIPE
+            channel.go.release()
         for process in self._processes:
             process.join(timeout=5.0)
             if process.is_alive():
@@ -288,14 +372,20 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         if self._closed:
             raise PolicyError("the vector env is closed")
         actions = self._actions if command == "step" else None
-        for index, (pipe, item) in enumerate(zip(self._pipes, data, strict=True), start=1):
+        for index, (pipe, channel, item) in enumerate(
+            zip(self._pipes, self._channels, data, strict=True), start=1
+        ):
+            head, action_view, _, _ = self._views[index - 1]
             try:
-                if _fits(item, actions):
-                    pipe.send_bytes(_RAW_STEP + item.tobytes())
+                if action_view is not None and _fits(item, actions):
+                    action_view[...] = item
+                    head[0] = _STEP
                 else:
                     pipe.send((command, item))
+                    head[0] = _PIPE
             except OSError as error:
                 raise self._died(index, error) from None
+            channel.go.release()
 
     def _local(self, call: Callable[[], Any]) -> Any:
         """``call()`` on env 0; an exception is raised after the workers have answered."""
@@ -305,22 +395,30 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             self._receive(check=False)
             raise
 
-    def _receive(self, check: bool = True) -> list[Any]:
-        """Every worker's answer to the last command, in env order; raises the first error."""
+    def _receive(self, check: bool = True, rows: list[NDArray[Any]] | None = None) -> list[Any]:
+        """Every worker's answer to the last command, in env order; raises the first error.
+
+        ``rows``: the step's batch, whose row i takes env i's observation from the shared block.
+        """
         answers = []
-        for index, pipe in enumerate(self._pipes, start=1):
-            try:
-                _wait_readable(pipe, self.spin)
-                message = pipe.recv_bytes()
-                status, payload = ForkingPickler.loads(message)  # ignores the bytes after the pickle
-                if status == "ok_obs" and self._observations is not None:  # the observation's bytes end it
-                    dtype, shape = self._observations
-                    size = dtype.itemsize * math.prod(shape)
-                    obs = np.frombuffer(message, dtype, offset=len(message) - size).reshape(shape)
-                    status, payload = "ok", (obs, *payload)
-                answers.append((status, payload))
-            except (EOFError, OSError) as error:
-                raise self._died(index, error) from None
+        for index, (pipe, channel) in enumerate(zip(self._pipes, self._channels, strict=True), start=1):
+            process = self._processes[index - 1]
+            if not _wait(channel.done, self.spin, process.is_alive):
+                raise self._died(index, EOFError("no answer"))
+            head, _, obs_view, room = self._views[index - 1]
+            size = int(head[1])
+            if size == _ON_PIPE:
+                status, payload = self._read_pipe(index, pipe)
+            else:
+                status, payload = ForkingPickler.loads(room[:size])
+            if status == "ok_obs" and obs_view is not None:  # the observation is in the block
+                if rows is not None:
+                    row = rows[index]
+                    row[...] = obs_view
+                else:
+                    row = obs_view.copy()
+                status, payload = "ok", (row, *payload)
+            answers.append((status, payload))
         for index, (status, payload) in enumerate(answers, start=1):
             if check and status == "error":
                 message, worker_traceback = payload
@@ -328,6 +426,13 @@ class InlineVectorEnv(gym.vector.VectorEnv):
                     f"env {index} (in its worker process) raised {message}:\n{worker_traceback}"
                 )
         return [payload for _, payload in answers]
+
+    def _read_pipe(self, index: int, pipe: Connection) -> tuple[str, Any]:
+        try:
+            status, payload = pipe.recv()
+        except (EOFError, OSError) as error:
+            raise self._died(index, error) from None
+        return status, payload
 
     def _died(self, index: int, error: BaseException) -> PolicyError:
         process = self._processes[index - 1]
