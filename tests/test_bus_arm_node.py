@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import functools
 import time
 from collections.abc import Iterator
@@ -14,7 +15,15 @@ import pytest
 from bus_fakes import HOME, FakeArm, FakeCameraArm, FakeTask
 from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
 
-from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode, DrivingTask, EpisodeTask
+from stack.bus.arm_node import (
+    ArmNode,
+    ArmNodeConfig,
+    ClockMode,
+    DrivingTask,
+    EpisodeTask,
+    add_arm_arguments,
+    arm_config_from_args,
+)
 from stack.bus.exceptions import BusError, Problem, ServiceError
 from stack.bus.messages import ESTOP, EVENT, IMAGE, JOINT_COMMAND, JOINT_STATE, TARGET, StampedJointCommand
 from stack.bus.node import Node, call
@@ -186,15 +195,18 @@ def test_lockstep_needs_a_driver_that_steps() -> None:
         ArmNode(Hardware(), ArmNodeConfig(clock=ClockMode.LOCKSTEP), hub)
 
 
+@dataclass
+class Simulator(FakeArm):
+    """A FakeArm that says how long its step is, as SimDriver does."""
+
+    @property
+    def control_period(self) -> float:
+        return 0.048
+
+
 def test_realtime_warns_when_a_tick_steps_the_simulator_faster_than_the_wall_clock(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    @dataclass
-    class Simulator(FakeArm):
-        @property
-        def control_period(self) -> float:
-            return 0.048
-
     hub, _ = hub_and_peer()
     for period, warned in ((0.02, True), (0.048, False)):
         caplog.clear()
@@ -357,3 +369,11 @@ def test_realtime_a_phase_that_starts_under_the_estop_ends_without_moving_the_ar
         episode = [state.positions for state in list(h.states) if state.stamp >= reply["stamp"]]
         assert len(episode) > task.reach
         np.testing.assert_array_equal(episode[-1], episode[0])  # never stepped toward SQUEEZE
+
+
+def test_the_period_defaults_to_a_simulators_step() -> None:
+    parser = argparse.ArgumentParser()
+    add_arm_arguments(parser)
+    assert arm_config_from_args(parser.parse_args([]), Simulator()).period == 0.048
+    assert arm_config_from_args(parser.parse_args([]), FakeArm()).period == ArmNodeConfig().period
+    assert arm_config_from_args(parser.parse_args(["--period", "0.02"]), Simulator()).period == 0.02

@@ -649,7 +649,12 @@ def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
         default=defaults.clock.value,
         help="realtime: paced to the wall clock; lockstep: one step per command (reproducible)",
     )
-    parser.add_argument("--period", type=float, default=defaults.period, help="control period [s]")
+    parser.add_argument(
+        "--period",
+        type=float,
+        default=argparse.SUPPRESS,  # absent: the driver's step decides (arm_config_from_args)
+        help=f"control period [s] (default: a simulator's own step, else {defaults.period})",
+    )
     parser.add_argument(
         "--watchdog", type=float, default=defaults.watchdog, help="hold after this silence [s]"
     )
@@ -659,12 +664,21 @@ def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
 
 
-def arm_config_from_args(args: argparse.Namespace) -> ArmNodeConfig:
-    """The ArmNodeConfig of arguments parsed by a parser set up with :func:`add_arm_arguments`."""
+def arm_config_from_args(args: argparse.Namespace, driver: ArmDriver | None = None) -> ArmNodeConfig:
+    """The ArmNodeConfig of arguments parsed by a parser set up with :func:`add_arm_arguments`.
+
+    Without ``--period`` the period is ``driver.control_period`` when the driver has one (a
+    simulator's step, so that real time keeps its time to the wall clock), else the default.
+    """
+    period = getattr(args, "period", None)
+    if period is None:
+        period = getattr(driver, "control_period", None)
+        if not isinstance(period, float):
+            period = ArmNodeConfig.period
     return ArmNodeConfig(
         name=args.name,
         clock=ClockMode(args.clock),
-        period=args.period,
+        period=period,
         watchdog=args.watchdog,
         camera=not args.no_camera,
         depth=args.depth,
@@ -674,7 +688,7 @@ def arm_config_from_args(args: argparse.Namespace) -> ArmNodeConfig:
 def serve_arm(driver: ArmDriver, args: argparse.Namespace, task: EpisodeTask | None = None) -> None:
     """Run the arm node for parsed arguments until killed (or ``--duration``); for entry points."""
     configure_logging(args.log_level)
-    with ArmNode(driver, arm_config_from_args(args), bus_config_from_args(args), task=task) as arm:
+    with ArmNode(driver, arm_config_from_args(args, driver), bus_config_from_args(args), task=task) as arm:
         try:
             arm.run(duration=args.duration)
         except KeyboardInterrupt:
