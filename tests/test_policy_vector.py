@@ -197,6 +197,7 @@ def make_big_info() -> gym.Env:
     return BigInfo(gym.make(POINT))
 
 
+@pytest.mark.timeout(60)  # a deadlock between the two sides hangs
 def test_an_answer_too_big_for_the_shared_block_comes_whole_over_the_pipe():
     ours = InlineVectorEnv([make_big_info] * 2)
     theirs = gym.vector.AsyncVectorEnv([make_big_info] * 2, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
@@ -247,3 +248,14 @@ def _running(pid: int) -> bool:
             return stat.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
     except FileNotFoundError:
         return False
+
+
+@pytest.mark.timeout(60)  # a deadlock between the two sides hangs
+def test_a_command_bigger_than_a_pipe_holds_reaches_the_worker():
+    big, plain = InlineVectorEnv([make_point] * 2), InlineVectorEnv([make_point] * 2)
+    try:
+        obs, _ = big.reset(seed=1, options={"unused": np.zeros(1 << 18)})  # 2 MB; a pipe holds 64 kB
+        np.testing.assert_array_equal(obs, plain.reset(seed=1)[0])
+    finally:
+        big.close()
+        plain.close()

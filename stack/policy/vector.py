@@ -352,12 +352,12 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             return
         self._closed = True
         for pipe, channel, (head, *_) in zip(self._pipes, self._channels, self._views, strict=True):
+            head[0] = _PIPE
+            channel.go.release()
             try:
                 pipe.send(("close", None))
             except OSError:  # the worker is gone already
                 pass
-            head[0] = _PIPE
-            channel.go.release()
         for process in self._processes:
             process.join(timeout=5.0)
             if process.is_alive():
@@ -376,16 +376,17 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             zip(self._pipes, self._channels, data, strict=True), start=1
         ):
             head, action_view, _, _ = self._views[index - 1]
+            if action_view is not None and _fits(item, actions):
+                action_view[...] = item
+                head[0] = _STEP
+                channel.go.release()
+                continue
+            head[0] = _PIPE
+            channel.go.release()  # first: the worker must be reading before the pipe fills
             try:
-                if action_view is not None and _fits(item, actions):
-                    action_view[...] = item
-                    head[0] = _STEP
-                else:
-                    pipe.send((command, item))
-                    head[0] = _PIPE
+                pipe.send((command, item))
             except OSError as error:
                 raise self._died(index, error) from None
-            channel.go.release()
 
     def _local(self, call: Callable[[], Any]) -> Any:
         """``call()`` on env 0; an exception is raised after the workers have answered."""
@@ -457,7 +458,8 @@ def make_vector_env(
             pickle under ``context``).
         num_envs: number of envs, >= 1; ``num_envs - 1`` worker processes.
         info_keys: the ``info`` entries to pass on (e.g. ``("is_success",)``, all training reads);
-            None passes all. Each entry crosses a pipe and is gathered into arrays here on every step.
+            None passes all. Each entry is pickled across to this process and gathered into arrays
+            here on every step.
         context: multiprocessing start method (``fork``, ``forkserver``, ``spawn``); None is
             Python's default.
 
