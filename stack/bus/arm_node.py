@@ -126,7 +126,9 @@ class DrivingTask(EpisodeTask, Protocol):
     In lockstep the phase runs within the step that starts it. In real time (``paced``) it takes a
     control period a tick: the node sends nothing of its own, steps the simulator, publishes the
     state and calls ``after_step``, which sends the phase's next set-point; so the phase is seen on
-    the bus as it happens, and the emergency stop ends it within a tick (:meth:`abort`).
+    the bus as it happens, and the emergency stop ends it within a tick (:meth:`abort`). Under the
+    stop the node sends the hold before the next step, which a simulator obeys before it moves; a
+    task that drove hardware this way would have to check the stop before each set-point itself.
     """
 
     paced: bool
