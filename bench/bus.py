@@ -357,14 +357,15 @@ def measure_loop(
         ]
         commands = {"arm": [*arm, *clock_args], "ik": ik, "policy": policy}
         counts, elapsed = _run_loop(commands, seconds, log_dir / f"loop-{clock}")
-        results[f"{clock}_hz"] = counts["received"] / elapsed
         results[f"{clock}_episodes"] = counts["episodes"]
         results[f"{clock}_successes"] = counts["successes"]
-        if clock == "realtime":
+        if clock == "lockstep":
+            results["lockstep_hz"] = counts["received"] / elapsed
+        else:
             # While the policy drives (control ticks): a reset and a grasp's periods take no command.
             driven_s = max(counts["control_ticks"], 1) / realtime_hz
-            results["realtime_commands_per_s"] = results["realtime_hz"]
             results["realtime_hz"] = counts["received"] / driven_s
+            results["realtime_commands_per_s"] = counts["received"] / elapsed
             results["realtime_target_hz"] = realtime_hz
             results["realtime_overruns"] = counts["overruns"]
             results["realtime_fresh_tick_ratio"] = counts["fresh_ticks"] / max(counts["control_ticks"], 1)

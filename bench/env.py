@@ -174,18 +174,10 @@ class EnvPair:
 
 
 def _pair_worker(index: int, counters_name: str, pipe: Connection, seed: int) -> None:
-    env = ArmGraspEnv()
-    env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
+    step, close = ours_single(seed)
     counters = shared_memory.SharedMemory(name=counters_name)
     shared = np.ndarray((5,), np.int64, counters.buf)
     mine, other, stop = index, 1 - index, 4
-
-    def step() -> None:
-        *_, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
-        if terminated or truncated:
-            env.reset()
-
     while (command := pipe.recv()) is not None:
         seconds, lockstep = command
         for _ in range(20):  # warm
@@ -206,7 +198,7 @@ def _pair_worker(index: int, counters_name: str, pipe: Connection, seed: int) ->
         pipe.send(steps / (time.perf_counter() - start))
     del shared
     counters.close()
-    env.close()
+    close()
 
 
 def load_kuka_cam_env() -> type:

@@ -65,8 +65,7 @@ class GraspTask:
         if outcome is not StepOutcome.REACHED:
             return result | {"success": False}
         if not self.paced:
-            grasp = self.env.grasp()
-            return result | {"success": grasp.success, "lift": grasp.lift, "held": grasp.held}
+            return _grasped(result, self.env.grasp())
         self._reached = result
         self._grasp = self.env.grasp_periods()
         return self._grasp_period()  # sends the closing set-point; the next ticks step the grasp
@@ -83,11 +82,15 @@ class GraspTask:
             next(self._grasp)
         except StopIteration as done:
             self._grasp = None
-            grasp: GraspResult = done.value
-            return self._reached | {"success": grasp.success, "lift": grasp.lift, "held": grasp.held}
+            return _grasped(self._reached, done.value)
         return None
 
     def _stop_grasp(self) -> None:
         if self._grasp is not None:
             self._grasp.close()
             self._grasp = None
+
+
+def _grasped(reached: dict[str, Any], grasp: GraspResult) -> dict[str, Any]:
+    """The info of an episode that reached the target (``reached``) and then grasped."""
+    return reached | {"success": grasp.success, "lift": grasp.lift, "held": grasp.held}

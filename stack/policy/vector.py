@@ -159,15 +159,20 @@ class _Channel:
         at = 16
         action = obs = None
         if self.action_layout is not None:
-            action = (
-                raw[at : at + self.action_bytes].view(self.action_layout[0]).reshape(self.action_layout[1])
-            )
+            dtype, shape = self.action_layout
+            action = raw[at : at + self.action_bytes].view(dtype).reshape(shape)
         at += self.action_bytes
         if self.obs_layout is not None:
             dtype, shape = self.obs_layout
             obs = raw[at : at + self.obs_bytes].view(dtype).reshape(shape)
         at += self.obs_bytes
         return head, action, obs, memoryview(self.block).cast("B")[at:]
+
+
+def _raised(index: int, error: tuple[str, str]) -> PolicyError:
+    """The error of a worker's ``("error", (message, traceback))`` answer."""
+    message, worker_traceback = error
+    return PolicyError(f"env {index} (in its worker process) raised {message}:\n{worker_traceback}")
 
 
 def _nbytes(layout: tuple[np.dtype[Any], tuple[int, ...]] | None) -> int:
@@ -283,9 +288,7 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             for index, pipe in enumerate(self._pipes, start=1):
                 status, payload = self._read_pipe(index, pipe)
                 if status == "error":
-                    raise PolicyError(
-                        f"env {index} (in its worker process) raised {payload[0]}:\n{payload[1]}"
-                    )
+                    raise _raised(index, payload)
                 observation_space, action_space, _ = payload
                 if observation_space != self.env.observation_space or action_space != self.env.action_space:
                     raise InvalidConfig(
@@ -422,10 +425,7 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             answers.append((status, payload))
         for index, (status, payload) in enumerate(answers, start=1):
             if check and status == "error":
-                message, worker_traceback = payload
-                raise PolicyError(
-                    f"env {index} (in its worker process) raised {message}:\n{worker_traceback}"
-                )
+                raise _raised(index, payload)
         return [payload for _, payload in answers]
 
     def _read_pipe(self, index: int, pipe: Connection) -> tuple[str, Any]:
