@@ -6,12 +6,13 @@ camera), and the perception processor. The peer is PyBullet's camera grasping en
 set to 84 x 84, stepped the same way (uniform random actions, reset when an episode ends, resets
 counted in the time).
 
-Measured side by side in one run: ``--rounds`` rounds, each timing every contender for
-``--seconds``, the order reversed every round so that changing machine load hits all alike;
-medians over the rounds. The ratio to PyBullet is the median of the rounds' own ratios (the two
-contenders of one round ran seconds apart, under the same load). Beside wall-clock rates come
-rates per second of the process's CPU time (``*_per_cpu_s``), which a busy machine disturbs far
-less: a process that waits for a core uses no CPU time meanwhile. The 2-env vector is
+Measured side by side in one run: after ``--warmup`` seconds of untimed stepping of each,
+``--rounds`` rounds, each timing every contender for ``--seconds``, the order reversed every round
+so that changing machine load hits all alike; medians over the rounds. The ratio to PyBullet is the
+median of the rounds' own ratios (the two contenders of one round ran seconds apart, under the
+same load). Beside wall-clock rates come rates per second of the process's CPU time
+(``*_per_cpu_s``), which a busy machine disturbs far less: a process that waits for a core uses no
+CPU time meanwhile. The 2-env vector is
 ``stack.policy.vector.make_vector_env`` as training makes it (``InlineVectorEnv``: env 0 steps in
 this process while env 1 steps in a worker; same-step autoreset; only the ``is_success`` info entry
 passed on), beside gymnasium's ``AsyncVectorEnv`` (a worker process per env, observations through
@@ -285,6 +286,9 @@ def main() -> None:
     )
     parser.add_argument("--seconds", type=float, default=3.0, help="time per contender per round [s]")
     parser.add_argument("--rounds", type=int, default=3, help="rounds; the order is reversed every round")
+    parser.add_argument(
+        "--warmup", type=float, default=1.0, help="untimed stepping of each contender before the rounds [s]"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the episodes and the random actions")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args()
@@ -301,6 +305,9 @@ def main() -> None:
     rates: dict[str, list[float]] = {name: [] for name in (*contenders, *pairs)}
     cpu_rates: dict[str, list[float]] = {name: [] for name in contenders}
     order = [*contenders, *pairs]
+    # Untimed, each in-process contender once: just built, the first one timed ran 10-30 % slow.
+    for (step, _), per_call in built.values():
+        rate(step, args.warmup, per_call)
     for _ in range(args.rounds):
         for name in order:
             if name in pairs:
