@@ -140,7 +140,7 @@ def test_cli_json_prints_one_object_whose_columns_are_prefixes_of_one_sequence(c
         assert cell["mean_steps"] == pytest.approx(np.mean([e["steps"] for e in episodes[:n]]))
         assert cell["wilson_95"][0] <= cell["success_rate"] <= cell["wilson_95"][1]
     assert data["successes"] == data["table"]["policy"]["50"]["successes"]
-    assert (data["env_id"], data["reward_mode"]) == (ENV, "hierarchical")
+    assert (data["env_id"], data["reward_mode"]) == (ENV, "hierarchical_once")
     saved = json.loads((tmp_path / "out" / "eval.json").read_text())
     assert saved["episodes"] == data["episodes"]
 

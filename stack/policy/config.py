@@ -124,8 +124,10 @@ class TrainConfig:
     env_id: str = "stack/ArmGrasp-v0"
     """Gymnasium id of the task; any env with Box(-1, 1, (3,)) actions and (4, 84, 84) uint8
     observations. ``module:Id`` imports ``module`` first (where the env registers itself)."""
-    reward_mode: RewardMode = "hierarchical"
-    """Reward mode passed to the env as ``reward_mode``."""
+    reward_mode: RewardMode = "hierarchical_once"
+    """Reward mode passed to the env as ``reward_mode``. The default pays the paper's tiers once
+    per episode: paid on every step (``hierarchical``) they teach hovering inside the 5 cm tier,
+    and its runs grasp 0, 0 and 1 of 50 (``docs/results``)."""
     obs_mode: ObsMode = "rgbd"
     """Observation mode passed to the env as ``obs_mode``."""
     seed: int = 0
