@@ -220,7 +220,7 @@ from stack.policy.vector import InlineVectorEnv
 envs = InlineVectorEnv([lambda: gym.make("point_env:PointTarget-v0")] * 2)
 envs.reset(seed=0)
 envs.step(np.zeros((2, 3), np.float32))
-print(envs._processes[0].pid, flush=True)
+print(envs._workers[0].process.pid, flush=True)
 time.sleep(60)
 """
 

@@ -169,6 +169,21 @@ class _Channel:
         return head, action, obs, memoryview(self.block).cast("B")[at:]
 
 
+@dataclass(frozen=True)
+class _Worker:
+    """A worker process as the parent reaches it: its pipe, and its channel with the block's views."""
+
+    process: multiprocessing.process.BaseProcess
+    pipe: Connection
+    channel: _Channel
+    head: NDArray[np.int64]
+    """Command, answer length."""
+    action: NDArray[Any] | None
+    obs: NDArray[Any] | None
+    room: memoryview
+    """Room for a pickled answer."""
+
+
 def _raised(index: int, error: tuple[str, str]) -> PolicyError:
     """The error of a worker's ``("error", (message, traceback))`` answer."""
     message, worker_traceback = error
@@ -258,10 +273,8 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         self.num_envs = len(env_fns)
         self.spin = spin
         self._closed = False
-        self._pipes: list[Connection] = []
-        self._processes: list[multiprocessing.process.BaseProcess] = []
-        self._channels: list[_Channel] = []
-        self._views: list[tuple[NDArray[np.int64], NDArray[Any] | None, NDArray[Any] | None, memoryview]] = []
+        self._workers: list[_Worker] = []
+        """The worker of env i at i - 1."""
         # Env 0 first: its spaces size the workers' shared blocks.
         self.env = env_fns[0]()
         self.single_observation_space = self.env.observation_space
@@ -281,12 +294,9 @@ class InlineVectorEnv(gym.vector.VectorEnv):
                 )
                 process.start()
                 child_end.close()
-                self._pipes.append(parent_end)
-                self._processes.append(process)
-                self._channels.append(channel)
-                self._views.append(channel.views())
-            for index, pipe in enumerate(self._pipes, start=1):
-                status, payload = self._read_pipe(index, pipe)
+                self._workers.append(_Worker(process, parent_end, channel, *channel.views()))
+            for index in range(1, self.num_envs):
+                status, payload = self._read_pipe(index)
                 if status == "error":
                     raise _raised(index, payload)
                 observation_space, action_space, _ = payload
@@ -354,20 +364,19 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         if self._closed:
             return
         self._closed = True
-        for pipe, channel, (head, *_) in zip(self._pipes, self._channels, self._views, strict=True):
-            head[0] = _PIPE
-            channel.go.release()
+        for worker in self._workers:
+            worker.head[0] = _PIPE
+            worker.channel.go.release()
             try:
-                pipe.send(("close", None))
+                worker.pipe.send(("close", None))
             except OSError:  # the worker is gone already
                 pass
-        for process in self._processes:
-            process.join(timeout=5.0)
-            if process.is_alive():
-                process.terminate()
-                process.join(timeout=1.0)
-        for pipe in self._pipes:
-            pipe.close()
+        for worker in self._workers:
+            worker.process.join(timeout=5.0)
+            if worker.process.is_alive():
+                worker.process.terminate()
+                worker.process.join(timeout=1.0)
+            worker.pipe.close()
         if hasattr(self, "env"):
             self.env.close()
 
@@ -375,19 +384,16 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         if self._closed:
             raise PolicyError("the vector env is closed")
         actions = self._actions if command == "step" else None
-        for index, (pipe, channel, item) in enumerate(
-            zip(self._pipes, self._channels, data, strict=True), start=1
-        ):
-            head, action_view, _, _ = self._views[index - 1]
-            if action_view is not None and _fits(item, actions):
-                action_view[...] = item
-                head[0] = _STEP
-                channel.go.release()
+        for index, (worker, item) in enumerate(zip(self._workers, data, strict=True), start=1):
+            if worker.action is not None and _fits(item, actions):
+                worker.action[...] = item
+                worker.head[0] = _STEP
+                worker.channel.go.release()
                 continue
-            head[0] = _PIPE
-            channel.go.release()  # first: the worker must be reading before the pipe fills
+            worker.head[0] = _PIPE
+            worker.channel.go.release()  # first: the worker must be reading before the pipe fills
             try:
-                pipe.send((command, item))
+                worker.pipe.send((command, item))
             except OSError as error:
                 raise self._died(index, error) from None
 
@@ -405,22 +411,20 @@ class InlineVectorEnv(gym.vector.VectorEnv):
         ``rows``: the step's batch, whose row i takes env i's observation from the shared block.
         """
         answers = []
-        for index, (pipe, channel) in enumerate(zip(self._pipes, self._channels, strict=True), start=1):
-            process = self._processes[index - 1]
-            if not _wait(channel.done, self.spin, process.is_alive):
+        for index, worker in enumerate(self._workers, start=1):
+            if not _wait(worker.channel.done, self.spin, worker.process.is_alive):
                 raise self._died(index, EOFError("no answer"))
-            head, _, obs_view, room = self._views[index - 1]
-            size = int(head[1])
+            size = int(worker.head[1])
             if size == _ON_PIPE:
-                status, payload = self._read_pipe(index, pipe)
+                status, payload = self._read_pipe(index)
             else:
-                status, payload = ForkingPickler.loads(room[:size])
-            if status == "ok_obs" and obs_view is not None:  # the observation is in the block
+                status, payload = ForkingPickler.loads(worker.room[:size])
+            if status == "ok_obs" and worker.obs is not None:  # the observation is in the block
                 if rows is not None:
                     row = rows[index]
-                    row[...] = obs_view
+                    row[...] = worker.obs
                 else:
-                    row = obs_view.copy()
+                    row = worker.obs.copy()
                 status, payload = "ok", (row, *payload)
             answers.append((status, payload))
         for index, (status, payload) in enumerate(answers, start=1):
@@ -428,15 +432,16 @@ class InlineVectorEnv(gym.vector.VectorEnv):
                 raise _raised(index, payload)
         return [payload for _, payload in answers]
 
-    def _read_pipe(self, index: int, pipe: Connection) -> tuple[str, Any]:
+    def _read_pipe(self, index: int) -> tuple[str, Any]:
+        """The next message on env ``index``'s pipe."""
         try:
-            status, payload = pipe.recv()
+            status, payload = self._workers[index - 1].pipe.recv()
         except (EOFError, OSError) as error:
             raise self._died(index, error) from None
         return status, payload
 
     def _died(self, index: int, error: BaseException) -> PolicyError:
-        process = self._processes[index - 1]
+        process = self._workers[index - 1].process
         process.join(timeout=1.0)
         return PolicyError(
             f"the worker process of env {index} is gone (exit code {process.exitcode}, {error!r}); "
