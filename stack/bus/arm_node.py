@@ -202,8 +202,8 @@ class ArmNode:
             )
         self.node = Node(self.config.name, bus)
         self.log = self.node.log
-        simulated = getattr(self._stepped, "control_period", None)
-        if self.config.clock is ClockMode.REALTIME and isinstance(simulated, float):
+        simulated = simulated_period(self._stepped)
+        if self.config.clock is ClockMode.REALTIME and simulated is not None:
             if abs(simulated - self.config.period) > 0.01 * simulated:
                 self.log.warning(
                     "each tick of %.4g s steps the simulator %.4g s: its time runs %.2f x the wall "
@@ -666,6 +666,12 @@ def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
 
 
+def simulated_period(driver: object) -> float | None:
+    """The simulated time of one ``step()`` of a simulator's driver [s]; None for any other driver."""
+    period = getattr(driver, "control_period", None)
+    return period if isinstance(period, float) else None
+
+
 def arm_config_from_args(args: argparse.Namespace, driver: ArmDriver | None = None) -> ArmNodeConfig:
     """The ArmNodeConfig of arguments parsed by a parser set up with :func:`add_arm_arguments`.
 
@@ -674,8 +680,8 @@ def arm_config_from_args(args: argparse.Namespace, driver: ArmDriver | None = No
     """
     period = getattr(args, "period", None)
     if period is None:
-        period = getattr(driver, "control_period", None)
-        if not isinstance(period, float):
+        period = simulated_period(driver)
+        if period is None:
             period = ArmNodeConfig.period
     return ArmNodeConfig(
         name=args.name,
