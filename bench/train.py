@@ -17,11 +17,18 @@ images for three CNN sizes in float32 and bf16, the measurement behind ``Network
 channels, and
 projects the paper's whole schedule (50 epochs of 4000 steps) from the measured epochs.
 
-The env is ``stack/ArmGrasp-v0`` when it is registered (``--env auto``, the default) or a dummy
-84x84x4 env (random images, 100-step episodes) with ``--env dummy``.
+With ``--steps 200000`` both trainers run the paper's whole schedule (50 epochs of 4000 steps),
+which is what the 2x goal is about; ``--no-variants`` then leaves out the float32 and ``minibatch``
+runs (with ``--num-envs 2``, ours takes about 16 min here and SB3 30).
+
+The env is ``stack/ArmGrasp-v0`` in training's default reward and observation modes (what
+``python -m stack.policy.train`` trains on; ``--reward-mode`` picks another reward) when it is
+registered (``--env auto``, the default), or a dummy 84x84x4 env (random images, 100-step
+episodes) with ``--env dummy``.
 
     python bench/train.py            # table
     python bench/train.py --json     # one JSON object
+    python bench/train.py --num-envs 2 --steps 200000 --no-variants   # the whole schedule
 """
 
 from __future__ import annotations
@@ -45,9 +52,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import stack  # noqa: F401 (registers stack/ArmGrasp-v0 where the env exists)
-from stack.policy.config import NetworkConfig, Precision, TrainConfig, get_preset
+from stack.policy.config import NetworkConfig, Precision, RewardMode, TrainConfig, get_preset
 from stack.policy.networks import OBS_SHAPE, ActorCritic, preprocess
 from stack.policy.ppo import PPO, update_dtype
+from stack.policy.rewards import REWARDS
 from stack.policy.train import train, tune_allocator
 
 ARM_ENV = "stack/ArmGrasp-v0"
@@ -103,12 +111,14 @@ def time_full_batch_step(cfg: NetworkConfig, batch: int, repeats: int, precision
 def run_ours(
     env_id: str,
     make_env: Any,
+    reward_mode: RewardMode,
     steps: int,
     seed: int,
     threads: int,
     num_envs: int,
     preset: str,
     precision: Precision = "auto",
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Our trainer with ``preset`` in ``precision``, ``steps`` env steps (whole epochs of 4000)."""
     epochs = max(1, steps // PAPER_STEPS)
@@ -118,13 +128,14 @@ def run_ours(
             preset_config,
             ppo=dataclasses.replace(preset_config.ppo, precision=precision),
             env_id=env_id,
+            reward_mode=reward_mode,
             seed=seed,
             epochs=epochs,
             steps_per_epoch=PAPER_STEPS,
             num_envs=num_envs,
             out_dir=Path(out),
             torch_threads=threads,
-            progress=False,
+            progress=progress,
             tensorboard=False,
         )
         start = time.perf_counter()
@@ -141,6 +152,7 @@ def run_ours(
         "s_per_gradient_step": sum(r["update_s"] for r in rows)
         / sum(r["pi_steps"] + r["v_steps"] for r in rows),
         "epoch_s": wall / epochs,
+        "success_rate_last_epoch": rows[-1]["success_rate"],
     }
 
 
@@ -156,7 +168,13 @@ def run_sb3(make_env: Any, steps: int, seed: int, threads: int, num_envs: int) -
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - start
     env.close()
-    return {"steps": int(model.num_timesteps), "wall_s": wall, "steps_per_s": model.num_timesteps / wall}
+    successes = list(model.ep_success_buffer or ())  # the envs' is_success, last 100 episodes
+    return {
+        "steps": int(model.num_timesteps),
+        "wall_s": wall,
+        "steps_per_s": model.num_timesteps / wall,
+        "success_rate_last_100": float(statistics.mean(successes)) if successes else None,
+    }
 
 
 def main() -> int:
@@ -167,6 +185,18 @@ def main() -> int:
     parser.add_argument("--num-envs", type=int, default=1, help="envs stepped in parallel, both trainers")
     parser.add_argument("--repeats", type=int, default=5, help="timed full-batch steps per CNN size")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--reward-mode",
+        choices=sorted(REWARDS),
+        default=TrainConfig().reward_mode,
+        help="the task's reward for both trainers (default: training's)",
+    )
+    parser.add_argument(
+        "--no-variants",
+        action="store_true",
+        help="run only ours (paper preset, default precision) and SB3: leave out the float32 and "
+        "minibatch runs (for long --steps)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
 
@@ -181,8 +211,12 @@ def main() -> int:
         return 2
     env_id = ARM_ENV if use_arm else "dummy"
 
+    obs_mode = TrainConfig().obs_mode
+
     def make_env() -> gym.Env:
-        return gym.make(ARM_ENV) if use_arm else DummyImageEnv()
+        if use_arm:
+            return gym.make(ARM_ENV, reward_mode=args.reward_mode, obs_mode=obs_mode)
+        return DummyImageEnv()
 
     log = sys.stderr if args.json else sys.stdout
     step_times = {}
@@ -197,16 +231,19 @@ def main() -> int:
                 file=log,
             )
     auto = "bfloat16" if update_dtype("auto") == torch.bfloat16 else "float32"
-    ours = run_ours(env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "paper")
+    progress = sys.stderr.isatty()  # a bar for ours' epochs where someone watches
+    common = (env_id, make_env, args.reward_mode, args.steps, args.seed, args.threads, args.num_envs)
+    ours = run_ours(*common, "paper", progress=progress)
     print(f"ours (paper, {auto}): {ours['steps_per_s']:.1f} steps/s", file=log)
-    ours32 = ours
-    if auto != "float32":
-        ours32 = run_ours(
-            env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "paper", "float32"
-        )
-        print(f"ours (paper, float32): {ours32['steps_per_s']:.1f} steps/s", file=log)
-    minibatch = run_ours(env_id, make_env, args.steps, args.seed, args.threads, args.num_envs, "minibatch")
-    print(f"ours (minibatch): {minibatch['steps_per_s']:.1f} steps/s", file=log)
+    ours32: dict[str, Any] | None = None
+    minibatch: dict[str, Any] | None = None
+    if not args.no_variants:
+        ours32 = ours
+        if auto != "float32":
+            ours32 = run_ours(*common, "paper", "float32", progress=progress)
+            print(f"ours (paper, float32): {ours32['steps_per_s']:.1f} steps/s", file=log)
+        minibatch = run_ours(*common, "minibatch", progress=progress)
+        print(f"ours (minibatch): {minibatch['steps_per_s']:.1f} steps/s", file=log)
     sb3 = run_sb3(make_env, args.steps, args.seed, args.threads, args.num_envs)
     print(f"sb3:  {sb3['steps_per_s']:.1f} steps/s", file=log)
 
@@ -216,6 +253,7 @@ def main() -> int:
     worst_min = PAPER_EPOCHS * (ours["rollout_s_per_epoch"] + 160 * step_times[step_key]) / 60
     result = {
         "env": env_id,
+        "reward_mode": args.reward_mode if use_arm else None,
         "steps": ours["steps"],
         "threads": args.threads,
         "num_envs": args.num_envs,
@@ -223,23 +261,31 @@ def main() -> int:
         "sb3_steps_per_s": sb3["steps_per_s"],
         "ratio_ours_over_sb3": ours["steps_per_s"] / sb3["steps_per_s"],
         "update_precision": auto,
-        "ours_float32_steps_per_s": ours32["steps_per_s"],
-        "ratio_ours_float32_over_sb3": ours32["steps_per_s"] / sb3["steps_per_s"],
-        "ours_float32_update_s_per_epoch": ours32["update_s_per_epoch"],
-        "ours_float32_pi_steps_per_epoch": ours32["pi_steps_per_epoch"],
         "ours_s_per_gradient_step": ours["s_per_gradient_step"],
-        "ours_float32_s_per_gradient_step": ours32["s_per_gradient_step"],
-        "ours_minibatch_steps_per_s": minibatch["steps_per_s"],
-        "ratio_ours_minibatch_over_sb3": minibatch["steps_per_s"] / sb3["steps_per_s"],
         "ours_rollout_s_per_epoch": ours["rollout_s_per_epoch"],
         "ours_update_s_per_epoch": ours["update_s_per_epoch"],
         "ours_pi_steps_per_epoch": ours["pi_steps_per_epoch"],
         "sb3_steps": sb3["steps"],
+        "ours_success_rate_last_epoch": ours["success_rate_last_epoch"],
+        "sb3_success_rate_last_100_episodes": sb3["success_rate_last_100"],
         "full_batch_step_s": step_times,
         "paper_schedule_projected_min": projected_min,
         "paper_schedule_worst_case_min": worst_min,
         "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
     }
+    if ours32 is not None:
+        result |= {
+            "ours_float32_steps_per_s": ours32["steps_per_s"],
+            "ratio_ours_float32_over_sb3": ours32["steps_per_s"] / sb3["steps_per_s"],
+            "ours_float32_update_s_per_epoch": ours32["update_s_per_epoch"],
+            "ours_float32_pi_steps_per_epoch": ours32["pi_steps_per_epoch"],
+            "ours_float32_s_per_gradient_step": ours32["s_per_gradient_step"],
+        }
+    if minibatch is not None:
+        result |= {
+            "ours_minibatch_steps_per_s": minibatch["steps_per_s"],
+            "ratio_ours_minibatch_over_sb3": minibatch["steps_per_s"] / sb3["steps_per_s"],
+        }
     if args.json:
         print(json.dumps(result))
         return 0
@@ -247,12 +293,18 @@ def main() -> int:
     print(f"env: {env_id}, {ours['steps']} steps each, {args.num_envs} env(s), {args.threads} torch threads")
     print(f"{'trainer':34s} {'steps/s':>9s}")
     print(f"{'ours (paper preset, ' + auto + ')':34s} {ours['steps_per_s']:9.1f}")
-    if ours32 is not ours:
+    if ours32 is not None and ours32 is not ours:
         print(f"{'ours (paper preset, float32)':34s} {ours32['steps_per_s']:9.1f}")
-    print(f"{'ours (minibatch preset)':34s} {minibatch['steps_per_s']:9.1f}")
+    if minibatch is not None:
+        print(f"{'ours (minibatch preset)':34s} {minibatch['steps_per_s']:9.1f}")
     print(f"{'SB3 PPO CnnPolicy (defaults)':34s} {sb3['steps_per_s']:9.1f}")
     print(f"ratio ours / SB3: {result['ratio_ours_over_sb3']:.2f}")
-    if ours32 is not ours:
+    sb3_success = sb3["success_rate_last_100"]
+    print(
+        f"training success at the end: ours {ours['success_rate_last_epoch']:.2f} (last epoch), "
+        f"SB3 {'-' if sb3_success is None else f'{sb3_success:.2f}'} (last 100 episodes)"
+    )
+    if ours32 is not None and ours32 is not ours:
         print(
             f"per gradient step in the update: {ours['s_per_gradient_step']:.3f} s ({auto}), "
             f"{ours32['s_per_gradient_step']:.3f} s (float32); policy steps before the KL stop "
@@ -263,8 +315,9 @@ def main() -> int:
         f"update {ours['update_s_per_epoch']:.1f} s "
         f"({ours['pi_steps_per_epoch']:.0f} policy steps before the KL stop, 80 value steps)"
     )
+    measured = "measured" if ours["steps"] >= PAPER_EPOCHS * PAPER_STEPS else "projected"
     print(
-        f"paper schedule (50 x 4000 steps): {projected_min:.1f} min projected, "
+        f"paper schedule (50 x 4000 steps): {projected_min:.1f} min {measured}, "
         f"{worst_min:.1f} min if KL never stops"
     )
     return 0
