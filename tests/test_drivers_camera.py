@@ -101,13 +101,16 @@ def test_read_before_open_and_bad_config(video: Path) -> None:
     assert CameraConfig(source="2").kind == "device" and CameraConfig(source="http://cam/x").kind == "url"
 
 
-def test_publishes_frames_on_the_image_key(video: Path) -> None:
+@pytest.mark.parametrize("sigint_ignored", [False, True], ids=["plain", "started-with-sigint-ignored"])
+def test_publishes_frames_on_the_image_key(video: Path, sigint_ignored: bool) -> None:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
     root = Path(__file__).resolve().parents[1]
     args = [sys.executable, "-m", "stack.drivers.camera", "--source", str(video), "--at-end", "loop"]
     args += ["--rate", "50", "--listen", endpoint, "--duration", "30"]
+    if sigint_ignored:  # as a shell starts a background job: the node must still stop on SIGINT
+        args = ["bash", "-c", 'trap "" INT; exec "$@"', "bash", *args]
     env = {**os.environ, "PYTHONPATH": str(root)}
     publisher = subprocess.Popen(args, cwd=root, env=env, stderr=subprocess.PIPE, text=True)
     received: list[CameraImage] = []

@@ -50,7 +50,14 @@ from stack.bus.messages import (
     StampedJointCommand,
     TargetPosition,
 )
-from stack.bus.node import Node, Received, ServiceRequest, add_run_arguments, configure_logging
+from stack.bus.node import (
+    Node,
+    Received,
+    ServiceRequest,
+    add_run_arguments,
+    configure_logging,
+    stop_on_interrupt,
+)
 from stack.bus.safety import EstopLatch, Watchdog
 from stack.bus.session import BusConfig, add_bus_arguments, bus_config_from_args
 from stack.drivers.interface import ArmDriver, DriverError, JointCommand, JointState, LifecycleState
@@ -696,6 +703,7 @@ def arm_config_from_args(args: argparse.Namespace, driver: ArmDriver | None = No
 def serve_arm(driver: ArmDriver, args: argparse.Namespace, task: EpisodeTask | None = None) -> None:
     """Run the arm node for parsed arguments until killed (or ``--duration``); for entry points."""
     configure_logging(args.log_level)
+    stop_on_interrupt()
     with ArmNode(driver, arm_config_from_args(args, driver), bus_config_from_args(args), task=task) as arm:
         try:
             arm.run(duration=args.duration)

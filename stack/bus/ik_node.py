@@ -172,11 +172,12 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m stack.bus.ik_node``: the QP IK between the policy and the arm."""
-    from stack.bus.node import configure_logging
+    from stack.bus.node import configure_logging, stop_on_interrupt
     from stack.bus.session import bus_config_from_args
 
     args = parser().parse_args(argv)
     configure_logging(args.log_level)
+    stop_on_interrupt()
     controller = IkQpController(ik_config_from_args(args))
     config = IkNodeConfig(name=args.name, match_stamp=not args.latest_state)
     IkNode(controller, config, bus_config_from_args(args)).serve(args.duration)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import threading
 import time
@@ -38,6 +39,17 @@ LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 def configure_logging(level: str = "INFO") -> None:
     """Log to stderr with the node's name on each line; for entry points only."""
     logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr)
+
+
+def stop_on_interrupt() -> None:
+    """Let SIGINT raise KeyboardInterrupt, a node's clean stop, even where the parent ignored it.
+
+    A shell starts background jobs (``cmd &`` in a script) with SIGINT ignored and Python keeps
+    that, so such a node would not hear the launcher's SIGINT and be killed instead. For entry
+    points only (signal handlers belong to the main thread).
+    """
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:

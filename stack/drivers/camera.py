@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m stack.drivers.camera``: publish a camera's frames on the simulator's image key."""
     # The bus is imported here: the capture source itself works without it.
     from stack.bus.messages import IMAGE, CameraImage
-    from stack.bus.node import Node, add_run_arguments, configure_logging
+    from stack.bus.node import Node, add_run_arguments, configure_logging, stop_on_interrupt
     from stack.bus.session import add_bus_arguments, bus_config_from_args
 
     parser = argparse.ArgumentParser(
@@ -248,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         open_timeout=args.open_timeout,
     )
     configure_logging(args.log_level)
+    stop_on_interrupt()
     deadline = time.monotonic() + args.duration if args.duration is not None else float("inf")
     with VideoCaptureSource(config) as source, Node(args.name, bus_config_from_args(args)) as node:
         images = node.publisher(node.keys.camera_image, IMAGE)

@@ -16,7 +16,7 @@ import torch
 from numpy.typing import NDArray
 
 from stack.bus.messages import CameraImage
-from stack.bus.node import add_run_arguments, configure_logging
+from stack.bus.node import add_run_arguments, configure_logging, stop_on_interrupt
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
 from stack.perception import make_processor
@@ -66,6 +66,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
+    stop_on_interrupt()
     policy = CheckpointPolicy(args.checkpoint)
     config = PolicyNodeConfig(name=args.name, depth=policy.needs_depth)
     PolicyNode(policy, config, bus_config_from_args(args)).serve(args.duration)
