@@ -56,7 +56,7 @@ from stack.policy.config import NetworkConfig, Precision, RewardMode, TrainConfi
 from stack.policy.networks import OBS_SHAPE, ActorCritic, preprocess
 from stack.policy.ppo import PPO, update_dtype
 from stack.policy.rewards import REWARDS
-from stack.policy.train import train, tune_allocator
+from stack.policy.train import make_env_factory, train, tune_allocator
 
 ARM_ENV = "stack/ArmGrasp-v0"
 PAPER_EPOCHS, PAPER_STEPS = 50, 4000
@@ -211,12 +211,8 @@ def main() -> int:
         return 2
     env_id = ARM_ENV if use_arm else "dummy"
 
-    obs_mode = TrainConfig().obs_mode
-
-    def make_env() -> gym.Env:
-        if use_arm:
-            return gym.make(ARM_ENV, reward_mode=args.reward_mode, obs_mode=obs_mode)
-        return DummyImageEnv()
+    task = dataclasses.replace(TrainConfig(), env_id=ARM_ENV, reward_mode=args.reward_mode)
+    make_env = make_env_factory(task) if use_arm else DummyImageEnv
 
     log = sys.stderr if args.json else sys.stdout
     step_times = {}
