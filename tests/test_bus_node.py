@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import logging
 import threading
 import time
@@ -13,7 +14,7 @@ from bus_helpers import hub_and_peer, wait_for_subscriber, wait_until
 from stack.bus.exceptions import BusError, Problem, ServiceError
 from stack.bus.launch import alive_nodes, wait_for_nodes
 from stack.bus.messages import CARTESIAN, GRIPPER, CartesianCommand
-from stack.bus.node import Mailbox, Node, Received, ServiceRequest, call
+from stack.bus.node import HelpFormatter, Mailbox, Node, Received, ServiceRequest, call
 
 
 @pytest.fixture
@@ -161,3 +162,24 @@ def test_mailbox_keeps_the_newest_item() -> None:
     assert box.overwritten == 2
     threading.Timer(0.05, box.put, args=(7,)).start()
     assert box.get(timeout=5) == 7
+
+
+def test_help_shows_each_default_once_and_no_empty_ones() -> None:
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter)
+    parser.add_argument("--rate", type=float, default=50.0, help="loop rate [Hz]")
+    parser.add_argument("--name", default="arm", help="node name (default: arm, or the driver's)")
+    parser.add_argument("--logs", help="folder of the logs")
+    parser.add_argument("--quiet", action="store_true", help="less output")
+    text = " ".join(parser.format_help().split())
+    assert "loop rate [Hz] (default: 50.0)" in text
+    assert text.count("default") == 2
+    assert "None" not in text and "False" not in text
+
+
+def test_a_nodes_help_names_its_defaults_once() -> None:
+    from stack.bus.ik_node import parser
+
+    text = " ".join(parser().format_help().split())
+    assert "(default: None)" not in text and "(default: [])" not in text
+    assert text.count("stack/arm0") == 1
+    assert "control period [s] (default: 0.05)" in text

@@ -60,15 +60,31 @@ def test_lockstep_loop_over_the_bus_equals_one_process(checkpoint: Path, tmp_pat
         loop.close()
 
 
-def test_launcher_refuses_a_missing_checkpoint(tmp_path) -> None:
+@pytest.mark.parametrize(
+    ("content", "says"), [(None, "stack.policy.train"), (b"not a policy", "cannot be read")]
+)
+def test_launcher_refuses_a_missing_or_damaged_checkpoint_before_any_node(tmp_path, content, says) -> None:
+    checkpoint = tmp_path / "policy.pt"
+    if content is not None:
+        checkpoint.write_bytes(content)
     done = subprocess.run(
-        [sys.executable, "-m", "stack.policy.launch", "--checkpoint", str(tmp_path / "none.pt")],
+        [
+            sys.executable,
+            "-m",
+            "stack.policy.launch",
+            "--logs",
+            str(tmp_path),
+            "--checkpoint",
+            str(checkpoint),
+        ],
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert done.returncode == 2
-    assert "none.pt" in done.stderr and "stack.policy.train" in done.stderr
+    assert "policy.pt" in done.stderr and says in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not list(tmp_path.glob("*.log")), "no node may start"
 
 
 def test_the_launched_ik_node_solves_as_the_task_does(tmp_path) -> None:
@@ -78,3 +94,17 @@ def test_the_launched_ik_node_solves_as_the_task_does(tmp_path) -> None:
     node = ik_node.ik_config_from_args(ik_node.parser().parse_args(command[2:]))
     assert node == EnvConfig().task_ik
     assert EnvConfig(max_step_m=0.03).task_ik.max_step == pytest.approx(0.03 * 3**0.5)
+
+
+def test_the_policy_node_refuses_a_damaged_checkpoint_in_one_line(tmp_path) -> None:
+    checkpoint = tmp_path / "policy.pt"
+    checkpoint.write_bytes(b"not a policy")
+    done = subprocess.run(
+        [sys.executable, "-m", "stack.policy.serve", "--checkpoint", str(checkpoint), "--duration", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "cannot be read" in done.stderr and str(checkpoint) in done.stderr
+    assert "Traceback" not in done.stderr

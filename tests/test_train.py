@@ -242,6 +242,8 @@ def test_a_corrupt_checkpoint_is_refused_with_the_file_and_the_fix(trained, tmp_
     with pytest.raises(CheckpointError, match=message) as error:
         load_checkpoint(path)
     assert str(path) in str(error.value)
+    # One line, and not torch's advice to load with weights_only=False (which runs the file's code).
+    assert "\n" not in str(error.value) and "weights_only" not in str(error.value)
     with pytest.raises(CheckpointError):
         load_policy(path)
 

@@ -32,7 +32,7 @@ from stack.bus.messages import (
     CartesianCommand,
     StampedJointCommand,
 )
-from stack.bus.node import Node, Received
+from stack.bus.node import HelpFormatter, Node, Received
 from stack.bus.session import BusConfig
 from stack.bus.worker import WorkerNode
 from stack.drivers.interface import JointState
@@ -153,7 +153,7 @@ def parser() -> argparse.ArgumentParser:
         prog="python -m stack.bus.ik_node",
         description="The IK controller node: each Cartesian command, with the joint state it answers, "
         "becomes a joint command within the joint ranges (stack.ik_qp).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--dt", type=float, default=defaults.dt, help="control period [s]")
     parser.add_argument("--max-step", type=float, default=defaults.max_step, help="longest TCP step [m]")

@@ -10,6 +10,7 @@ with env resets seeded from (seed, epoch).
 from __future__ import annotations
 
 import os
+import pickle
 import random
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,15 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _reason(error: Exception) -> str:
+    """One line on why torch.load failed (torch's own messages run to paragraphs of advice)."""
+    if isinstance(error, pickle.UnpicklingError):
+        # torch's text suggests weights_only=False, which would run whatever code the file holds.
+        return "UnpicklingError: its data are not tensors and plain values"
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0][:200]}" if lines else type(error).__name__
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Read and validate a checkpoint written by :func:`save_checkpoint`.
 
@@ -75,7 +85,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises many types for a damaged file
         raise CheckpointError(
-            f"checkpoint {path} cannot be read ({type(error).__name__}: {error}); the file is truncated, "
+            f"checkpoint {path} cannot be read ({_reason(error)}); the file is truncated, "
             "corrupt or not a checkpoint of this trainer. Delete it (and --resume from an intact copy) "
             "or start a new run in another --out-dir"
         ) from error

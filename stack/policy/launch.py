@@ -21,10 +21,10 @@ from typing import Any
 from stack.bus.ik_node import ik_arguments
 from stack.bus.launch import NodeProcess, free_endpoint, wait_for_nodes
 from stack.bus.messages import EVENT
-from stack.bus.node import Node, call
+from stack.bus.node import HelpFormatter, Node, call
 from stack.bus.session import BusConfig
-from stack.policy.evaluate import SHIPPED_CHECKPOINT, episode_seeds
-from stack.policy.exceptions import PolicyError
+from stack.policy.evaluate import SHIPPED_CHECKPOINT, episode_seeds, load_for_eval
+from stack.policy.exceptions import CheckpointError, PolicyError
 
 
 def node_commands(checkpoint: Path) -> dict[str, list[str]]:
@@ -103,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m stack.policy.launch",
         description="Run the closed loop over Zenoh (sim, IK and policy nodes as processes) for N "
         "held-out episodes and print the grasp successes.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="policy checkpoint")
     parser.add_argument("--episodes", type=int, default=10, help="episodes to run")
@@ -111,12 +111,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--logs", type=Path, help="folder for the nodes' logs (default: a temp folder)")
     parser.add_argument("--timeout", type=float, default=120.0, help="longest wait for one episode [s]")
     args = parser.parse_args(argv)
-    if not args.checkpoint.is_file():
-        print(
-            f"no policy at {args.checkpoint}; train one with `python -m stack.policy.train` and pass "
-            "--checkpoint runs/ppo/checkpoint.pt",
-            file=sys.stderr,
-        )
+    try:
+        load_for_eval(args.checkpoint)  # a missing or damaged file is refused before any node starts
+    except CheckpointError as error:
+        print(f"error: {error}", file=sys.stderr)
         return 2
     logs = args.logs if args.logs is not None else Path(tempfile.mkdtemp(prefix="stack-loop-"))
     logs.mkdir(parents=True, exist_ok=True)
@@ -131,6 +129,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             successes += bool(end.get("success"))
             grasp = "yes" if end.get("success") else "no"
             print(f"{i + 1:>7} {seed:>10} {end.get('steps', 0):>5} {end.get('outcome', '?'):>13} {grasp:>6}")
+    except PolicyError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     finally:
         loop.close()
     print(f"{successes}/{args.episodes} grasps over the bus ({args.checkpoint})")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,12 +17,13 @@ import torch
 from numpy.typing import NDArray
 
 from stack.bus.messages import CameraImage
-from stack.bus.node import add_run_arguments, configure_logging, stop_on_interrupt
+from stack.bus.node import HelpFormatter, add_run_arguments, configure_logging, stop_on_interrupt
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
 from stack.perception import make_processor
 from stack.policy.env import EnvConfig
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, load_for_eval
+from stack.policy.exceptions import CheckpointError
 
 
 class CheckpointPolicy:
@@ -56,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m stack.policy.serve",
         description="Serve a trained PPO policy on the bus: camera images in, Cartesian commands out.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument(
         "--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="checkpoint.pt of a training run"
@@ -67,7 +69,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     stop_on_interrupt()
-    policy = CheckpointPolicy(args.checkpoint)
+    try:
+        policy = CheckpointPolicy(args.checkpoint)
+    except CheckpointError as error:
+        logging.getLogger(args.name).error("%s", error)
+        raise SystemExit(2) from None
     config = PolicyNodeConfig(name=args.name, depth=policy.needs_depth)
     PolicyNode(policy, config, bus_config_from_args(args)).serve(args.duration)
 

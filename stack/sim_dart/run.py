@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from stack.bus.arm_node import add_arm_arguments, serve_arm
+from stack.bus.node import HelpFormatter
 from stack.sim_dart.config import (
     OBJECT_PRESETS,
     RandomizationConfig,
@@ -32,7 +33,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         description="The DART simulator as the bus's arm node (the grasp task's episodes, reset by "
         "seed over the bus), or with --local a scripted reach and grasp of one seeded episode, "
         "printing each phase and writing the camera's frames to a PNG.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--local", action="store_true", help="no bus: one scripted grasp, then exit")
     add_arm_arguments(parser)
