@@ -1,3 +1,4 @@
+import dataclasses
 import json
 from pathlib import Path
 
@@ -89,10 +90,8 @@ def test_mode_summary_pools_seeds_and_takes_the_t_interval(tmp_path):
     assert h.pooled_wilson == pytest.approx((146 / 150, *wilson_interval(146, 150)))
 
 
-def test_report_puts_the_table_beside_the_papers_and_states_the_findings(tmp_path):
-    runs = _runs(tmp_path)
-    confirmation = _evaluation([7])
-    results = ExperimentResults(
+def _experiment(runs: list[RunResult], confirmation: dict) -> ExperimentResults:
+    return ExperimentResults(
         runs=runs,
         trials=TRIALS,
         eval_seed=0,
@@ -110,6 +109,10 @@ def test_report_puts_the_table_beside_the_papers_and_states_the_findings(tmp_pat
         command="python -m stack.policy.experiment",
         figures={"joint_angles": "joint_angles.png", "gif": "episode.gif", "row": "policy", "note": None},
     )
+
+
+def test_report_puts_the_table_beside_the_papers_and_states_the_findings(tmp_path):
+    results = _experiment(_runs(tmp_path), _evaluation([7]))
     out = tmp_path / "results"
     text = write_report(results, out).read_text()
     h_low, h_high = wilson_interval(146, 150)
@@ -131,6 +134,7 @@ def test_report_puts_the_table_beside_the_papers_and_states_the_findings(tmp_pat
     assert "The hierarchical reward learns better here" in text
     assert "![joint angles](joint_angles.png)" in text and "![episode](episode.gif)" in text
     assert "first successful grasp of that test (PPO)" in text
+    assert "The networks' updates ran in a format not recorded in every run" in text
     image = Image.open(out / "reward_curves.png")
     assert image.format == "PNG" and image.size == (1320, 480)
     summary = json.loads((out / "summary.json").read_text())
@@ -180,3 +184,18 @@ def test_gif_keeps_at_most_max_frames_and_scales_to_size(tmp_path):
     assert gif.size == (32, 64) and getattr(gif, "n_frames", 1) == 300
     with pytest.raises(ValueError, match="no frames"):
         write_gif([], tmp_path / "b.gif", 64, 10)
+
+
+def test_report_names_the_update_format_of_each_run(tmp_path):
+    runs = [
+        dataclasses.replace(run, update_dtype="bfloat16" if run.seed == 0 else "float32")
+        for run in _runs(tmp_path)
+    ]
+    text = write_report(_experiment(runs, _evaluation([7])), tmp_path / "results").read_text()
+    assert (
+        "updates ran in bfloat16 in hierarchical 0, sparse 0; float32 in hierarchical 1, hierarchical 2, "
+        "sparse 1, sparse 2 (`--ppo.precision auto`" in text
+    )
+    summary = json.loads((tmp_path / "results" / "summary.json").read_text())
+    formats = [run["update_dtype"] for run in summary["runs"]]
+    assert formats == ["bfloat16", "float32", "float32", "bfloat16", "float32", "float32"]

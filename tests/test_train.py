@@ -1,5 +1,6 @@
 import csv
 import dataclasses
+import json
 import signal
 import subprocess
 from pathlib import Path
@@ -15,7 +16,8 @@ from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoin
 from stack.policy.config import PRESETS, PPOConfig, PresetName, TrainConfig
 from stack.policy.exceptions import CheckpointError, InvalidConfig, PolicyError
 from stack.policy.networks import OBS_SHAPE
-from stack.policy.train import LOG_FIELDS, TIME_FIELDS, main, parse_args, train
+from stack.policy.ppo import dtype_name, update_dtype
+from stack.policy.train import LOG_FIELDS, TIME_FIELDS, Trainer, main, parse_args, train
 
 ENV = "point_env:PointTarget-v0"
 KILLABLE = "point_env:PointTargetKilled-v0"
@@ -114,6 +116,7 @@ def test_a_short_cli_run_writes_checkpoint_log_tensorboard_and_plot(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "trained 2 epochs" in result.stdout
+    assert f"updates in {dtype_name(update_dtype('auto'))} (this CPU " in result.stderr
     assert "ret=" in result.stderr and "success=" in result.stderr and "sps=" in result.stderr
 
     with open(out / "progress.csv") as file:
@@ -216,6 +219,39 @@ def test_a_checkpoint_from_before_the_precision_option_resumes_as_float32(traine
     with pytest.raises(CheckpointError, match=r"ppo.precision = 'float32' in the checkpoint, 'bfloat16' now"):
         train(_config(out, resume=True, epochs=2, ppo=bfloat16))
     assert len(train(_config(out, resume=True, epochs=2, ppo=float32)).rows) == 2
+
+
+def _other(dtype: torch.dtype) -> str:
+    return "float32" if dtype == torch.bfloat16 else "bfloat16"
+
+
+def test_a_run_records_its_update_format_and_a_resumed_auto_run_keeps_it(trained, tmp_path):
+    here = update_dtype("auto")  # bf16 on some CPUs, float32 on others
+    assert load_checkpoint(trained / "checkpoint.pt")["update_dtype"] == dtype_name(here)
+    assert json.loads((trained / "config.json").read_text())["update_dtype"] == dtype_name(here)
+    # As if the run had begun on a CPU where auto means the other format.
+    out = tmp_path / "moved"
+    out.mkdir()
+    payload = load_checkpoint(trained / "checkpoint.pt")
+    payload["update_dtype"] = _other(here)
+    save_checkpoint(out / "checkpoint.pt", payload)
+    trainer = Trainer(_config(out, resume=True, epochs=2))
+    assert dtype_name(trainer.ppo.dtype) == _other(here)
+    assert f"updates in {_other(here)} (as the checkpoint's run began" in trainer.describe()
+    trainer.run()
+    assert load_checkpoint(out / "checkpoint.pt")["update_dtype"] == _other(here)
+    # Without the record (an older checkpoint) auto means what it means here.
+    del payload["update_dtype"]
+    save_checkpoint(out / "checkpoint.pt", payload)
+    assert Trainer(_config(out, resume=True, epochs=2)).ppo.dtype == here
+
+
+def test_a_checkpoint_with_an_unknown_update_format_is_refused(trained, tmp_path):
+    payload = load_checkpoint(trained / "checkpoint.pt")
+    payload["update_dtype"] = "float16"
+    save_checkpoint(tmp_path / "checkpoint.pt", payload)
+    with pytest.raises(CheckpointError, match="records updates in 'float16'"):
+        train(_config(tmp_path, resume=True, epochs=2))
 
 
 def test_starting_over_an_existing_run_or_resuming_nothing_is_refused(trained, tmp_path):

@@ -3,8 +3,10 @@
 A checkpoint is one ``torch.save`` file holding plain values only, so it loads with
 ``weights_only=True``: the format name and version, the run's :class:`TrainConfig` as a dict, the
 number of completed epochs, the network and optimiser states, every random state (python, torch,
-the action sampler) and the per-epoch log rows. Env states need no saving: every epoch starts
-with env resets seeded from (seed, epoch).
+the action sampler), the per-epoch log rows and the number format the updates ran in
+(``update_dtype``; ``--ppo.precision auto`` means bf16 on some CPUs and float32 on others, and a
+resumed run keeps its checkpoint's). Env states need no saving: every epoch starts with env resets
+seeded from (seed, epoch).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import torch
 from stack.policy.config import TrainConfig, config_from_dict, config_to_dict
 from stack.policy.exceptions import CheckpointError, InvalidConfig
 from stack.policy.networks import ActorCritic
+from stack.policy.ppo import UPDATE_DTYPES
 
 FORMAT = "stack.policy.ppo"
 """Value of a checkpoint's ``format`` key."""
@@ -110,6 +113,23 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     except InvalidConfig as error:
         raise CheckpointError(f"checkpoint {path}: {error}; retrain with this code") from error
     return payload
+
+
+def recorded_update_dtype(payload: dict[str, Any], path: Path) -> str | None:
+    """The number format the run's updates ran in (``bfloat16``, ``float32``), None if not recorded.
+
+    Checkpoints written before the record have none.
+
+    Raises:
+        CheckpointError: the record is not a known format.
+    """
+    name = payload.get("update_dtype")
+    if name is not None and name not in UPDATE_DTYPES:
+        raise CheckpointError(
+            f"checkpoint {path} records updates in {name!r}, not one of {sorted(UPDATE_DTYPES)}; "
+            "it is damaged: retrain or use another copy"
+        )
+    return name
 
 
 def checkpoint_config(payload: dict[str, Any]) -> TrainConfig:

@@ -31,7 +31,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from stack.policy.checkpoint import load_checkpoint, load_policy
+from stack.policy.checkpoint import load_checkpoint, load_policy, recorded_update_dtype
 from stack.policy.config import ObsMode, PresetName, RewardMode, get_preset
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, EvalConfig, evaluate
 from stack.policy.exceptions import PolicyError
@@ -365,7 +365,17 @@ def run_experiment(config: ExperimentConfig, command: str = "python -m stack.pol
     """
     specs = plan_runs(config)
     train_runs(config, specs)
-    runs = [RunResult(s.reward_mode, s.seed, s.run_dir, read_log(s), evaluate_run(config, s)) for s in specs]
+    runs = [
+        RunResult(
+            s.reward_mode,
+            s.seed,
+            s.run_dir,
+            read_log(s),
+            evaluate_run(config, s),
+            recorded_update_dtype(load_checkpoint(s.checkpoint), s.checkpoint),
+        )
+        for s in specs
+    ]
     most = max(config.eval_trials)
     best = pick_best(runs, most)
     report_dir = Path(config.report_dir)

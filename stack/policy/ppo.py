@@ -160,25 +160,39 @@ class UpdateStats:
     """Whether the policy steps stopped on KL > 1.5 * target_kl."""
 
 
+UPDATE_DTYPES = {"bfloat16": torch.bfloat16, "float32": torch.float32}
+"""Name -> number format of an update, as checkpoints record it."""
+
+
+def native_bf16() -> bool:
+    """Whether this CPU runs bf16 natively (oneDNN's test); elsewhere bf16 is emulated and slower."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 def update_dtype(precision: Precision) -> torch.dtype:
     """The number format that ``precision`` means on this machine."""
     if precision == "auto":
-        try:
-            native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-        except (AttributeError, RuntimeError):
-            native = False
-        return torch.bfloat16 if native else torch.float32
-    return torch.bfloat16 if precision == "bfloat16" else torch.float32
+        return torch.bfloat16 if native_bf16() else torch.float32
+    return UPDATE_DTYPES[precision]
+
+
+def dtype_name(dtype: torch.dtype) -> str:
+    """``"bfloat16"`` or ``"float32"``, the key of ``dtype`` in :data:`UPDATE_DTYPES`."""
+    return str(dtype).removeprefix("torch.")
 
 
 class PPO:
     """The update rule for one :class:`ActorCritic`, with its two Adam optimisers."""
 
-    def __init__(self, ac: ActorCritic, cfg: PPOConfig) -> None:
+    def __init__(self, ac: ActorCritic, cfg: PPOConfig, dtype: torch.dtype | None = None) -> None:
         self.ac = ac
         self.cfg = cfg
-        self.dtype = update_dtype(cfg.precision)
-        """Number format of the networks' passes in :meth:`update` (float32 or bfloat16)."""
+        self.dtype = dtype if dtype is not None else update_dtype(cfg.precision)
+        """Number format of the networks' passes in :meth:`update` (float32 or bfloat16); ``dtype``
+        overrides what ``cfg.precision`` means here (a resumed run keeps its checkpoint's)."""
         self.pi_optimizer = torch.optim.Adam(ac.pi.parameters(), lr=cfg.pi_lr)
         self.v_optimizer = torch.optim.Adam(ac.v.parameters(), lr=cfg.vf_lr)
 

@@ -153,6 +153,8 @@ class RunResult:
     """Per-epoch log rows (``progress.csv``)."""
     evaluation: dict[str, Any]
     """The test's JSON object (``EvalReport.to_json()``) on the experiment's test seed."""
+    update_dtype: str | None = None
+    """Number format of its updates (``bfloat16``, ``float32``); None where the checkpoint has no record."""
 
     def successes(self, trials: int) -> int:
         return int(self.evaluation["table"][self.reward_mode_key][str(trials)]["successes"])
@@ -299,6 +301,22 @@ def _rate(low_high: Sequence[float]) -> str:
     return f"[{low_high[0]:.2f}, {low_high[1]:.2f}]"
 
 
+def _formats(runs: Sequence[RunResult]) -> str:
+    """The sentence on the number format of the runs' updates."""
+    runs_of: dict[str, list[str]] = {}
+    for run in runs:
+        name = run.update_dtype or "a format not recorded"
+        runs_of.setdefault(name, []).append(f"{run.reward_mode} {run.seed}")
+    why = (
+        "(`--ppo.precision auto`: bf16 on a CPU that runs it natively, float32 on others, "
+        "and a seed's run differs between the two)"
+    )
+    if len(runs_of) == 1:
+        return f"The networks' updates ran in {next(iter(runs_of))} in every run {why}."
+    parts = "; ".join(f"{name} in {', '.join(names)}" for name, names in runs_of.items())
+    return f"The networks' updates ran in {parts} {why}."
+
+
 def write_report(results: ExperimentResults, report_dir: Path) -> Path:
     """Write ``README.md``, ``reward_curves.png`` and ``summary.json`` into ``report_dir``.
 
@@ -326,7 +344,7 @@ def write_report(results: ExperimentResults, report_dir: Path) -> Path:
         "(for `stack/ArmGrasp-v0`: the object lifted and held, a stricter test than the paper's reach). "
         "The policy acts deterministically (the Gaussian's mean). Every run is tested on the same held-out "
         f"episodes (test seed {results.eval_seed}); the {columns} trial columns are the first episodes of "
-        "that one sequence, as the paper's test grows.",
+        f"that one sequence, as the paper's test grows. {_formats(results.runs)}",
         "",
         "## Grasp successes (the paper's Table 2)",
         "",
@@ -374,6 +392,7 @@ def write_report(results: ExperimentResults, report_dir: Path) -> Path:
                 "seed": r.seed,
                 "run_dir": str(r.run_dir),
                 "epochs": len(r.rows),
+                "update_dtype": r.update_dtype,
                 "table": r.evaluation["table"][r.reward_mode_key],
             }
             for r in results.runs

@@ -37,6 +37,7 @@ from stack.policy.checkpoint import (
     checkpoint_config,
     load_checkpoint,
     load_state,
+    recorded_update_dtype,
     restore_rng,
     rng_state,
     save_checkpoint,
@@ -44,7 +45,7 @@ from stack.policy.checkpoint import (
 from stack.policy.config import TrainConfig, config_to_dict, get_preset
 from stack.policy.exceptions import CheckpointError, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic
-from stack.policy.ppo import PPO, PPOBuffer
+from stack.policy.ppo import PPO, UPDATE_DTYPES, PPOBuffer, dtype_name, native_bf16
 from stack.policy.vector import make_vector_env
 
 EnvFactory = Callable[[], gym.Env]
@@ -306,17 +307,38 @@ class Trainer:
         payload = load_checkpoint(self.checkpoint_path)
         check_compatible(payload, self.config, self.checkpoint_path)
         load_state(self.ac, payload["model"], self.checkpoint_path)
+        recorded = recorded_update_dtype(payload, self.checkpoint_path)
+        if recorded is not None and self.config.ppo.precision == "auto":
+            # auto resolves per CPU; the run goes on as it began, wherever it is resumed.
+            self.ppo.dtype = UPDATE_DTYPES[recorded]
         load_state(self.ppo.pi_optimizer, payload["pi_optimizer"], self.checkpoint_path)
         load_state(self.ppo.v_optimizer, payload["v_optimizer"], self.checkpoint_path)
         restore_rng(payload["rng"], self.sampler)
         self.start_epoch = int(payload["epoch"])
         self.rows = [dict(row) for row in payload["log_rows"]]
 
+    def describe(self) -> str:
+        """One line on what this run does, for its log: schedule, envs and the updates' number format."""
+        config, dtype = self.config, dtype_name(self.ppo.dtype)
+        if config.ppo.precision != "auto":
+            why = f"--ppo.precision {config.ppo.precision}"
+        elif self.start_epoch and dtype != dtype_name(torch.bfloat16 if native_bf16() else torch.float32):
+            why = "as the checkpoint's run began; auto means another format on this CPU"
+        else:
+            why = "this CPU runs bf16 natively" if native_bf16() else "this CPU has no native bf16"
+        start = f", resuming after epoch {self.start_epoch}" if self.start_epoch else ""
+        return (
+            f"training {config.env_id} ({config.reward_mode}, seed {config.seed}, preset {config.preset}): "
+            f"{config.epochs} epochs x {config.steps_per_epoch} steps, {config.num_envs} env(s){start}; "
+            f"updates in {dtype} ({why})"
+        )
+
     def run(self) -> TrainResult:
         """Train the remaining epochs; returns the log rows and the networks."""
         config = self.config
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
+        described = {**config_to_dict(config), "update_dtype": dtype_name(self.ppo.dtype)}
+        (self.out_dir / "config.json").write_text(json.dumps(described, indent=2) + "\n")
         envs = (
             SingleEnv(self.make_env) if config.num_envs == 1 else VectorEnvs(self.make_env, config.num_envs)
         )
@@ -450,6 +472,7 @@ class Trainer:
                 "v_optimizer": self.ppo.v_optimizer.state_dict(),
                 "rng": rng_state(self.sampler),
                 "log_rows": self.rows,
+                "update_dtype": dtype_name(self.ppo.dtype),
             },
         )
 
@@ -506,7 +529,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = parse_args(argv)
         tune_allocator()
-        result = train(config)
+        trainer = Trainer(config)
+        print(trainer.describe(), file=sys.stderr)
+        result = trainer.run()
     except PolicyError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
