@@ -1,7 +1,7 @@
 """The shipped policy: small, trained on the task, reproducible, and it grasps.
 
-``python -m stack.policy.evaluate`` measures the same on other held-out episodes and
-``docs/results/`` reports it.
+``python -m stack.policy.evaluate`` measures the same on other held-out episodes and the
+README's comparison reports it.
 """
 
 from stack.policy.checkpoint import load_checkpoint

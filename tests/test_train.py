@@ -237,7 +237,9 @@ def test_a_run_records_its_update_format_and_a_resumed_auto_run_keeps_it(trained
     save_checkpoint(out / "checkpoint.pt", payload)
     trainer = Trainer(_config(out, resume=True, epochs=2))
     assert dtype_name(trainer.ppo.dtype) == _other(here)
-    assert f"updates in {_other(here)} (as the checkpoint's run began" in trainer.describe()
+    described = trainer.describe()
+    assert f"updates in {_other(here)} (as the checkpoint's run began" in described
+    assert ("emulated here" in described) == (_other(here) == "bfloat16")
     trainer.run()
     assert load_checkpoint(out / "checkpoint.pt")["update_dtype"] == _other(here)
     # Without the record (an older checkpoint) auto means what it means here.

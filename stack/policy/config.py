@@ -89,9 +89,11 @@ class PPOConfig:
     """Samples per gradient step; ``None`` takes the whole epoch's batch in every step (the paper)."""
     precision: Precision = "auto"
     """Number format of the networks in the update's gradient steps: ``bfloat16`` runs them under
-    autocast (weights, optimiser state, losses and the KL stay float32; about 1.6 times faster per
-    full-batch step on CPUs with native bf16), ``float32`` as it is, ``auto`` bfloat16 where oneDNN
-    supports it and float32 elsewhere. Action sampling in the rollout is always float32."""
+    autocast (weights, optimiser state, losses and the KL stay float32; 1.2-1.3 times faster per
+    full-batch step on CPUs with native bf16, about 3 times slower on others, which emulate it),
+    ``float32`` as it is, ``auto`` bfloat16 where oneDNN supports it natively and float32
+    elsewhere; a run resumed with ``auto`` keeps the format its checkpoint records. Action sampling
+    in the rollout is always float32."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -127,7 +129,7 @@ class TrainConfig:
     reward_mode: RewardMode = "hierarchical_once"
     """Reward mode passed to the env as ``reward_mode``. The default pays the paper's tiers once
     per episode: paid on every step (``hierarchical``) they teach hovering inside the 5 cm tier,
-    and its runs grasp 0, 0 and 1 of 50 (``docs/results``)."""
+    and none of its runs has grasped more than 1 of 50 test episodes (``docs/results``)."""
     obs_mode: ObsMode = "rgbd"
     """Observation mode passed to the env as ``obs_mode``."""
     seed: int = 0

@@ -308,13 +308,14 @@ def _formats(runs: Sequence[RunResult]) -> str:
         name = run.update_dtype or "a format not recorded"
         runs_of.setdefault(name, []).append(f"{run.reward_mode} {run.seed}")
     why = (
-        "(`--ppo.precision auto`: bf16 on a CPU that runs it natively, float32 on others, "
-        "and a seed's run differs between the two)"
+        "(`--ppo.precision auto`: bf16 on a CPU that runs it natively, float32 on others). A run "
+        "repeats bit for bit on the same kind of CPU; on another kind (other vector units, or bf16) "
+        "a seed's run takes other numbers and may learn differently."
     )
     if len(runs_of) == 1:
-        return f"The networks' updates ran in {next(iter(runs_of))} in every run {why}."
+        return f"The networks' updates ran in {next(iter(runs_of))} in every run {why}"
     parts = "; ".join(f"{name} in {', '.join(names)}" for name, names in runs_of.items())
-    return f"The networks' updates ran in {parts} {why}."
+    return f"The networks' updates ran in {parts} {why}"
 
 
 def write_report(results: ExperimentResults, report_dir: Path) -> Path:

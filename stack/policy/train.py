@@ -45,7 +45,7 @@ from stack.policy.checkpoint import (
 from stack.policy.config import TrainConfig, config_to_dict, get_preset
 from stack.policy.exceptions import CheckpointError, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic
-from stack.policy.ppo import PPO, UPDATE_DTYPES, PPOBuffer, dtype_name, native_bf16
+from stack.policy.ppo import PPO, UPDATE_DTYPES, PPOBuffer, dtype_name, native_bf16, update_dtype
 from stack.policy.vector import make_vector_env
 
 EnvFactory = Callable[[], gym.Env]
@@ -319,13 +319,15 @@ class Trainer:
 
     def describe(self) -> str:
         """One line on what this run does, for its log: schedule, envs and the updates' number format."""
-        config, dtype = self.config, dtype_name(self.ppo.dtype)
+        config, dtype, native = self.config, dtype_name(self.ppo.dtype), native_bf16()
         if config.ppo.precision != "auto":
             why = f"--ppo.precision {config.ppo.precision}"
-        elif self.start_epoch and dtype != dtype_name(torch.bfloat16 if native_bf16() else torch.float32):
+        elif self.start_epoch and self.ppo.dtype != update_dtype("auto"):
             why = "as the checkpoint's run began; auto means another format on this CPU"
         else:
-            why = "this CPU runs bf16 natively" if native_bf16() else "this CPU has no native bf16"
+            why = "this CPU runs bf16 natively" if native else "this CPU has no native bf16"
+        if self.ppo.dtype == torch.bfloat16 and not native:
+            why += "; emulated here, several times slower than float32"
         start = f", resuming after epoch {self.start_epoch}" if self.start_epoch else ""
         return (
             f"training {config.env_id} ({config.reward_mode}, seed {config.seed}, preset {config.preset}): "
