@@ -187,12 +187,12 @@ def dtype_name(dtype: torch.dtype) -> str:
 class PPO:
     """The update rule for one :class:`ActorCritic`, with its two Adam optimisers."""
 
-    def __init__(self, ac: ActorCritic, cfg: PPOConfig, dtype: torch.dtype | None = None) -> None:
+    def __init__(self, ac: ActorCritic, cfg: PPOConfig) -> None:
         self.ac = ac
         self.cfg = cfg
-        self.dtype = dtype if dtype is not None else update_dtype(cfg.precision)
-        """Number format of the networks' passes in :meth:`update` (float32 or bfloat16); ``dtype``
-        overrides what ``cfg.precision`` means here (a resumed run keeps its checkpoint's)."""
+        self.dtype = update_dtype(cfg.precision)
+        """Number format of the networks' passes in :meth:`update` (float32 or bfloat16); a resumed
+        run sets its checkpoint's."""
         self.pi_optimizer = torch.optim.Adam(ac.pi.parameters(), lr=cfg.pi_lr)
         self.v_optimizer = torch.optim.Adam(ac.v.parameters(), lr=cfg.vf_lr)
 
