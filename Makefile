@@ -25,6 +25,7 @@ bench:
 	$(PY) bench/render.py
 	$(PY) bench/env.py
 	$(PY) bench/observation.py
+	$(PY) bench/exploration.py
 	$(PY) bench/bus.py
 	$(PY) bench/train.py
 	$(PY) bench/rsi.py

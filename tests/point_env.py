@@ -8,7 +8,8 @@ with success; leaving the square terminates with a penalty; ``MAX_STEPS`` trunca
 
 Importing this module registers ``PointTarget-v0`` and ``PointTargetKilled-v0``; the latter kills
 its own process with SIGKILL at the step number in the environment variable ``POINT_ENV_KILL_AT``
-(a training run killed mid-epoch, for resume tests).
+(a training run killed mid-epoch, for resume tests). ``reset(options={"start_near_probability": p})``
+starts later episodes on the target with chance p, as the task's curriculum starts them near the cube.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class PointTargetEnv(gym.Env):
         self.target = np.zeros(2)
         self.steps = 0
         self.total_steps = 0
+        self.start_near = 0.0
+        """Chance of a near start (the point on the target), set by reset's ``start_near_probability``."""
         kill = os.environ.get(KILL_ENV_VAR) if killable else None
         self.kill_at = int(kill) if kill else None
 
@@ -55,6 +58,10 @@ class PointTargetEnv(gym.Env):
         super().reset(seed=seed)
         self.point = self.np_random.uniform(-0.7, 0.7, size=2)
         self.target = np.zeros(2) if self.fixed_target else self.np_random.uniform(-0.7, 0.7, size=2)
+        if options and "start_near_probability" in options:
+            self.start_near = float(options["start_near_probability"])
+        if self.start_near > 0 and self.np_random.random() < self.start_near:
+            self.point = self.target.copy()  # as the task's near start: the target one step away
         self.steps = 0
         return self._obs(), {"dis": self._dis()}
 

@@ -70,11 +70,14 @@ def test_train_command_is_the_trainers_cli_for_the_run(tmp_path):
         num_envs=2,
         env_id=ENV,
         obs_mode="gray4",
+        curriculum_epochs=2,
         out_dir=tmp_path,
         torch_threads=1,
         tensorboard=False,
     )
     (spec,) = plan_runs(config)
+    assert config.settings()["curriculum_epochs"] == 2
+    assert ExperimentConfig().settings()["curriculum_epochs"] == 0
     assert spec == RunSpec("sparse", 4, tmp_path / "sparse-seed4")
     for resume in (False, True):
         train = parse_args(spec.train_command(config, resume)[3:])
@@ -92,6 +95,7 @@ def test_train_command_is_the_trainers_cli_for_the_run(tmp_path):
             1,
         )
         assert train.preset == "paper" and train.ppo.train_pi_iters == 80
+        assert train.curriculum_epochs == 2
 
 
 def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path):
@@ -175,6 +179,7 @@ def test_a_failed_run_names_its_log_and_stops_before_the_report(tmp_path, point_
         ({"eval_seed": 1, "confirm_seed": 1}, "other episodes"),
         ({"jobs": 0}, "jobs"),
         ({"epochs": 0}, "epochs"),
+        ({"curriculum_epochs": -1}, "curriculum_epochs"),
     ],
 )
 def test_invalid_experiments_are_refused(options, message):

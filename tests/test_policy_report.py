@@ -161,6 +161,19 @@ def test_sparse_as_good_as_hierarchical_is_said_so(tmp_path, failures, finding):
     assert finding in write_report(results, tmp_path / "results").read_text()
 
 
+def test_a_curriculum_is_said_and_its_absence_is_not(tmp_path):
+    runs = [RunResult("hierarchical_once", s, tmp_path, _rows(1.0), _evaluation([])) for s in (0, 1)]
+    settings = {"preset": "paper", "epochs": 5, "steps_per_epoch": 4000, "env_id": "env", "obs_mode": "rgbd"}
+    texts = []
+    for curriculum in (None, 0, 3):
+        extra = {} if curriculum is None else {"curriculum_epochs": curriculum}
+        results = ExperimentResults(runs, TRIALS, 0, pick_best(runs, 50), None, 1, settings | extra, "cmd")
+        texts.append(write_report(results, tmp_path / f"results{curriculum}").read_text())
+    assert "start-state" not in texts[0] and "start-state" not in texts[1]
+    assert "start-state curriculum (`--curriculum-epochs 3`)" in texts[2]
+    assert "none at epoch 4 and after" in texts[2]
+
+
 def test_pick_best_takes_most_successes_then_fewest_steps(tmp_path):
     many = RunResult("sparse", 0, tmp_path, [], _evaluation([1], steps=30))
     fast = RunResult("hierarchical", 1, tmp_path, [], _evaluation([2], steps=10))

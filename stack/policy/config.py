@@ -138,6 +138,11 @@ class TrainConfig:
     """Epochs to train; each collects ``steps_per_epoch`` env steps, then updates once."""
     steps_per_epoch: int = 4000
     """Env steps per epoch, summed over the vector envs; the update's batch size."""
+    curriculum_epochs: int = 0
+    """A start-state curriculum (not the paper's): the share of episodes that start with the gripper
+    6-14 cm from the object instead of at home falls from all at the first epoch to none at this
+    epoch. From home a random policy never finds the 5 cm tier, which a run must find to take off;
+    from near it does in a quarter of the episodes. 0: every episode from home (the paper)."""
     num_envs: int = 1
     """Environments stepped in parallel; when > 1, env 0 in the trainer's process and each other in a
     worker process (``stack.policy.vector.InlineVectorEnv``)."""
@@ -167,6 +172,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.preset not in get_args(PresetName):
             raise InvalidConfig(f"TrainConfig.preset = {self.preset!r}; known presets: {sorted(PRESETS)}")
+        if self.curriculum_epochs < 0:
+            raise InvalidConfig(
+                f"TrainConfig.curriculum_epochs = {self.curriculum_epochs}; "
+                "it must be >= 0 (0: no curriculum)"
+            )
         counts = ("epochs", "steps_per_epoch", "num_envs", "torch_threads", "rollout_threads")
         if any(getattr(self, name) < 1 for name in counts):
             listed = ", ".join(f"{name} = {getattr(self, name)}" for name in counts)

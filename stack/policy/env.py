@@ -42,6 +42,11 @@ ACTION_DIM = 3
 """Action: the TCP step along world x, y, z, each in [-1, 1]."""
 CAMERAS = ("scene", "wrist")
 """Cameras the observation can come from."""
+START_NEAR_DISTANCE = (0.06, 0.14)
+"""Range of a near start's TCP-to-object distance [m]: outside the 5 cm tier, inside the 20 cm one."""
+START_NEAR_ELEVATION = (math.pi / 4, math.pi / 2)
+"""Range of a near start's elevation above the object's centre [rad]: from above, as the gripper
+points down."""
 RENDER_MODES = ("rgb_array",)
 """``render_mode`` values the environment supports."""
 
@@ -152,6 +157,10 @@ class EnvConfig:
     camera's depth range, ``DEPTH_RANGES[camera]``."""
     grasp: GraspConfig = field(default_factory=GraspConfig)
     """The grasp after the target is reached."""
+    start_near_probability: float = 0.0
+    """Chance that an episode starts with the TCP near the object (:data:`START_NEAR_DISTANCE` from
+    its centre, from above) instead of at home: a start-state curriculum for training, which sets it
+    per epoch through ``reset(options={"start_near_probability": p})``. 0: every episode from home."""
 
     def __post_init__(self) -> None:
         if self.reward_mode not in REWARDS:
@@ -164,6 +173,10 @@ class EnvConfig:
             raise InvalidConfig(f"max_step_m must lie in (0, 0.2] m, got {self.max_step_m!r}")
         if not (math.isfinite(self.workspace_tolerance) and self.workspace_tolerance >= 0.0):
             raise InvalidConfig(f"workspace_tolerance must be >= 0 [m], got {self.workspace_tolerance!r}")
+        if not 0.0 <= self.start_near_probability <= 1.0:
+            raise InvalidConfig(
+                f"start_near_probability must lie in [0, 1], got {self.start_near_probability!r}"
+            )
         if self.camera not in CAMERAS:
             raise InvalidConfig(f"unknown camera {self.camera!r}; choose one of {list(CAMERAS)}")
         if not (isinstance(self.render_size, int) and self.render_size >= 1):
@@ -236,6 +249,32 @@ def check_action(action: object) -> NDArray[np.float64]:
     return np.minimum(np.maximum(a, -1.0), 1.0)
 
 
+def _probability(value: object) -> float:
+    """``value`` as a probability; raises InvalidConfig naming it when it is not one."""
+    try:
+        p = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        p = math.nan
+    if not 0.0 <= p <= 1.0:
+        raise InvalidConfig(f"start_near_probability must be a number in [0, 1], got {value!r}")
+    return p
+
+
+def _start_offset(rng: np.random.Generator, probability: float) -> NDArray[np.float64] | None:
+    """A near start's TCP offset from the object's centre (3,) [m] with chance ``probability``, else None.
+
+    The draws come first whatever the outcome, so an episode is the same function of its seed at
+    every probability but for where it starts.
+    """
+    chance, distance, elevation, azimuth = rng.random(4)
+    if chance >= probability:
+        return None
+    d = START_NEAR_DISTANCE[0] + distance * (START_NEAR_DISTANCE[1] - START_NEAR_DISTANCE[0])
+    up = START_NEAR_ELEVATION[0] + elevation * (START_NEAR_ELEVATION[1] - START_NEAR_ELEVATION[0])
+    around = 2.0 * math.pi * azimuth
+    return d * np.array([math.cos(up) * math.cos(around), math.cos(up) * math.sin(around), math.sin(up)])
+
+
 def perception_camera(camera: Any) -> CameraModel:
     """The simulator's pinhole model (``stack.sim_dart.camera.CameraModel``) as perception's."""
     return CameraModel(
@@ -292,6 +331,7 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self.ik = IkSolver(self.config.task_ik)
         self.sim = SimDriver(config=self.config.sim, camera_name=self.config.camera)
+        self._start_near = self.config.start_near_probability
         self._frame_rng = np.random.default_rng(0)
         self.episode_seed = 0
         self._steps = 0
@@ -306,15 +346,23 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         """Arm home with the gripper down and open, the object placed from the episode's seed.
 
         The episode's seed is drawn from the env's generator, which ``seed`` re-seeds; the same
-        seed gives the same episode, step for step.
+        seed gives the same episode, step for step. ``options["start_near_probability"]`` replaces
+        :attr:`EnvConfig.start_near_probability` for this and every later episode (autoresets
+        included) until another reset sets it; a near start is drawn from the episode's seed.
+
+        Raises:
+            InvalidConfig: for a ``start_near_probability`` outside [0, 1].
         """
         super().reset(seed=seed)
+        if options and "start_near_probability" in options:
+            self._start_near = _probability(options["start_near_probability"])
         if not self.sim.connected:
             self.sim.connect()
             self.sim.activate()
         self.episode_seed = int(self.np_random.integers(2**31))
-        placement_seed, frame_seed = np.random.SeedSequence(self.episode_seed).spawn(2)
-        self.sim.reset(int(placement_seed.generate_state(1)[0]))
+        placement_seed, frame_seed, start_seed = np.random.SeedSequence(self.episode_seed).spawn(3)
+        offset = _start_offset(np.random.default_rng(start_seed), self._start_near)
+        self.sim.reset(int(placement_seed.generate_state(1)[0]), start_offset=offset)
         self._frame_rng = np.random.default_rng(frame_seed)
         # A warm-started QP solver carries the last episode into this one (at 1e-14 rad); a fresh
         # one makes the episode a function of its seed alone.

@@ -64,6 +64,9 @@ class ExperimentConfig:
     """Env steps per epoch; None keeps the preset's."""
     num_envs: int | None = None
     """Vector envs per run; None keeps the preset's."""
+    curriculum_epochs: int | None = None
+    """Epochs of the start-state curriculum (``TrainConfig.curriculum_epochs``); None keeps the
+    preset's (none: every episode from home, as in the paper)."""
     env_id: str | None = None
     """Gymnasium id of the task; None keeps the preset's (``stack/ArmGrasp-v0``)."""
     obs_mode: ObsMode | None = None
@@ -109,6 +112,8 @@ class ExperimentConfig:
             value = getattr(self, name)
             if value is not None and value < 1:
                 problems.append(f"{name} = {value} (>= 1)")
+        if self.curriculum_epochs is not None and self.curriculum_epochs < 0:
+            problems.append(f"curriculum_epochs = {self.curriculum_epochs} (>= 0)")
         if self.jobs < 1 or self.poll_s <= 0:
             problems.append(f"jobs = {self.jobs} (>= 1), poll_s = {self.poll_s} (> 0)")
         if problems:
@@ -134,6 +139,9 @@ class ExperimentConfig:
             "num_envs": self.num_envs or preset.num_envs,
             "env_id": self.env_id or preset.env_id,
             "obs_mode": self.obs_mode or preset.obs_mode,
+            "curriculum_epochs": preset.curriculum_epochs
+            if self.curriculum_epochs is None
+            else self.curriculum_epochs,
         }
 
 
@@ -174,6 +182,7 @@ class RunSpec:
             "--num-envs": config.num_envs,
             "--env-id": config.env_id,
             "--obs-mode": config.obs_mode,
+            "--curriculum-epochs": config.curriculum_epochs,
         }
         for flag, value in options.items():
             if value is not None:

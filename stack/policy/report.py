@@ -301,6 +301,18 @@ def _rate(low_high: Sequence[float]) -> str:
     return f"[{low_high[0]:.2f}, {low_high[1]:.2f}]"
 
 
+def _curriculum(settings: dict[str, Any]) -> str:
+    """The sentence on the start-state curriculum, or nothing for runs without one."""
+    epochs = settings.get("curriculum_epochs") or 0
+    if not epochs:
+        return ""
+    return (
+        f"Not the paper's: a start-state curriculum (`--curriculum-epochs {epochs}`) started every "
+        f"training episode of the first epoch with the gripper 6-14 cm above the cube, a share that fell "
+        f"linearly to none at epoch {epochs + 1} and after; the test starts every episode from home. "
+    )
+
+
 def _formats(runs: Sequence[RunResult]) -> str:
     """The sentence on the number format of the runs' updates."""
     runs_of: dict[str, list[str]] = {}
@@ -345,7 +357,7 @@ def write_report(results: ExperimentResults, report_dir: Path) -> Path:
         "(for `stack/ArmGrasp-v0`: the object lifted and held, a stricter test than the paper's reach). "
         "The policy acts deterministically (the Gaussian's mean). Every run is tested on the same held-out "
         f"episodes (test seed {results.eval_seed}); the {columns} trial columns are the first episodes of "
-        f"that one sequence, as the paper's test grows. {_formats(results.runs)}",
+        f"that one sequence, as the paper's test grows. {_curriculum(settings)}{_formats(results.runs)}",
         "",
         "## Grasp successes (the paper's Table 2)",
         "",

@@ -64,6 +64,7 @@ LOG_FIELDS = (
     "return_max",
     "length_mean",
     "success_rate",
+    "start_near",
     "loss_pi",
     "loss_v",
     "delta_loss_pi",
@@ -158,8 +159,8 @@ class SingleEnv:
         self.observation_space = self.env.observation_space
         self.action_space = self.env.action_space
 
-    def reset(self, seeds: Sequence[int]) -> np.ndarray:
-        obs, _ = self.env.reset(seed=int(seeds[0]))
+    def reset(self, seeds: Sequence[int], options: dict[str, Any] | None = None) -> np.ndarray:
+        obs, _ = self.env.reset(seed=int(seeds[0]), options=options)
         return np.asarray(obs)[None]
 
     def step(self, actions: np.ndarray) -> EnvStep:
@@ -192,8 +193,8 @@ class VectorEnvs:
         self.observation_space = self.envs.single_observation_space
         self.action_space = self.envs.single_action_space
 
-    def reset(self, seeds: Sequence[int]) -> np.ndarray:
-        obs, _ = self.envs.reset(seed=[int(s) for s in seeds])
+    def reset(self, seeds: Sequence[int], options: dict[str, Any] | None = None) -> np.ndarray:
+        obs, _ = self.envs.reset(seed=[int(s) for s in seeds], options=options)
         return np.asarray(obs)
 
     def step(self, actions: np.ndarray) -> EnvStep:
@@ -211,6 +212,17 @@ class VectorEnvs:
 
     def close(self) -> None:
         self.envs.close()
+
+
+def start_near_probability(config: TrainConfig, epoch: int) -> float | None:
+    """The curriculum's chance that an episode of ``epoch`` (from 0) starts near the object.
+
+    It falls linearly from 1 at the first epoch to 0 at ``config.curriculum_epochs`` and stays 0;
+    None without a curriculum, where the envs are reset as they always were.
+    """
+    if config.curriculum_epochs == 0:
+        return None
+    return max(0.0, 1.0 - epoch / config.curriculum_epochs)
 
 
 def epoch_seeds(seed: int, epoch: int, num_envs: int) -> list[int]:
@@ -388,7 +400,9 @@ class Trainer:
         config = self.config
         n = envs.num_envs
         start = time.perf_counter()
-        obs = envs.reset(epoch_seeds(config.seed, epoch, n))
+        start_near = start_near_probability(config, epoch)
+        options = None if start_near is None else {"start_near_probability": start_near}
+        obs = envs.reset(epoch_seeds(config.seed, epoch, n), options)
         ep_ret, ep_len = np.zeros(n), np.zeros(n, dtype=np.int64)
         returns: list[float] = []
         lengths: list[int] = []
@@ -444,6 +458,7 @@ class Trainer:
             "return_max": float(r.max()) if r.size else nan,
             "length_mean": float(np.mean(lengths)) if lengths else nan,
             "success_rate": float(np.mean(successes)) if successes else nan,
+            "start_near": start_near or 0.0,
             "loss_pi": stats.loss_pi,
             "loss_v": stats.loss_v,
             "delta_loss_pi": stats.delta_loss_pi,

@@ -16,12 +16,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stack.drivers.interface import ArmDriver, JointCommand, JointState, LifecycleError, LifecycleState
+from stack.robot.scene import WORKSPACE
 from stack.sim_dart.camera import CameraModel, look_at
 from stack.sim_dart.config import RGBA, SimConfig
 from stack.sim_dart.exceptions import SimConfigError
 from stack.sim_dart.randomization import DomainSample, add_noise, sample_domain
 from stack.sim_dart.renderer import Renderer
 from stack.sim_dart.world import ArmWorld, Contact, SimState
+
+START_INSET = 0.01
+"""Distance a start away from home keeps from the workspace box's faces [m]."""
 
 
 def scene_camera(config: SimConfig) -> CameraModel:
@@ -99,16 +103,30 @@ class SimDriver(ArmDriver):
             raise LifecycleError("the simulator is not connected; call connect() first")
         return self._world
 
-    def reset(self, seed: int | None = None) -> SimState:
+    def reset(self, seed: int | None = None, start_offset: NDArray[np.float64] | None = None) -> SimState:
         """Start an episode from ``seed`` (default: the next seed of the driver's own sequence).
 
         The arm goes home and holds there, the gripper opens, the object is placed and the
         randomisation is drawn, all from the seed. The lifecycle state does not change.
+
+        Args:
+            seed: the episode's seed.
+            start_offset: (3,) [m]: start the arm instead with the TCP at the object's centre plus
+                this offset (kept inside the workspace box), gripper down; from home where the arm
+                cannot reach that point so.
         """
         world = self.world
         self.episode_seed = int(self._seeds.integers(2**31)) if seed is None else int(seed)
         placement, domain, noise = np.random.SeedSequence(self.episode_seed).spawn(3)
-        state = world.reset(object_xy_yaw=world.sample_object_pose(np.random.default_rng(placement)))
+        object_xy_yaw = world.sample_object_pose(np.random.default_rng(placement))
+        state = world.reset(object_xy_yaw=object_xy_yaw)
+        if start_offset is not None:
+            start = world.object_pose()[:3, 3] + np.asarray(start_offset, dtype=float)
+            low, high = np.add(WORKSPACE.low, START_INSET), np.subtract(WORKSPACE.high, START_INSET)
+            start = np.clip(start, low, high)
+            positions = world.positions_at(start)
+            if positions is not None:
+                state = world.reset(positions=positions, object_xy_yaw=object_xy_yaw)
         self._noise = np.random.default_rng(noise)
         self._apply_domain(np.random.default_rng(domain))
         return state

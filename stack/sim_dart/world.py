@@ -297,6 +297,17 @@ class ArmWorld:
             self._ik = TcpIk()
         return self._ik.solve(position, down_rotation(yaw), self.home_positions).converged
 
+    def positions_at(self, position: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """Arm joint positions (6,) [rad] that put the TCP at ``position`` (3,) [m], gripper down.
+
+        The gripper's yaw is the home pose's, the solve starts from home; None where the arm cannot
+        reach ``position`` so.
+        """
+        if self._ik is None:
+            self._ik = TcpIk()
+        solution = self._ik.solve(position, down_rotation(self.config.home_yaw), self.home_positions)
+        return solution.positions if solution.converged else None
+
     def reset(
         self,
         seed: int | None = None,
