@@ -139,10 +139,11 @@ class TrainConfig:
     steps_per_epoch: int = 4000
     """Env steps per epoch, summed over the vector envs; the update's batch size."""
     curriculum_epochs: int = 0
-    """A start-state curriculum (not the paper's): the share of episodes that start with the gripper
-    6-14 cm from the object instead of at home falls from all at the first epoch to none at this
-    epoch. From home a random policy never finds the 5 cm tier, which a run must find to take off;
-    from near it does in a quarter of the episodes. 0: every episode from home (the paper)."""
+    """A start-state curriculum (not the paper's): the share of training episodes that start with the
+    gripper 6-14 cm above the object instead of at home falls linearly from all in epoch 1 to none
+    from epoch K + 1 on, K being this value. From home the untrained policy enters the 5 cm tier,
+    which a run must find to take off, in 1 % of the episodes; from near in 28 %
+    (``bench/exploration.py``). 0: every episode from home (the paper)."""
     num_envs: int = 1
     """Environments stepped in parallel; when > 1, env 0 in the trainer's process and each other in a
     worker process (``stack.policy.vector.InlineVectorEnv``)."""
