@@ -155,7 +155,11 @@ def test_a_start_beyond_the_workspace_box_is_kept_inside_it(sim):
 
 
 def test_an_unreachable_start_falls_back_to_home(sim, monkeypatch):
-    monkeypatch.setattr(sim.world, "positions_at", lambda position: None)
+    solve = sim.world.positions_at
+    # Only the start's solve (at the home yaw) fails; the placement's reach checks pass a yaw.
+    monkeypatch.setattr(
+        sim.world, "positions_at", lambda position, yaw=None: None if yaw is None else solve(position, yaw)
+    )
     sim.reset(4, start_offset=np.array([0.0, 0.0, 0.1]))
     np.testing.assert_allclose(sim.tcp_pose()[:3, 3], sim.config.home_tcp, atol=1e-3)
 

@@ -173,10 +173,7 @@ class EnvConfig:
             raise InvalidConfig(f"max_step_m must lie in (0, 0.2] m, got {self.max_step_m!r}")
         if not (math.isfinite(self.workspace_tolerance) and self.workspace_tolerance >= 0.0):
             raise InvalidConfig(f"workspace_tolerance must be >= 0 [m], got {self.workspace_tolerance!r}")
-        if not 0.0 <= self.start_near_probability <= 1.0:
-            raise InvalidConfig(
-                f"start_near_probability must lie in [0, 1], got {self.start_near_probability!r}"
-            )
+        _probability(self.start_near_probability)
         if self.camera not in CAMERAS:
             raise InvalidConfig(f"unknown camera {self.camera!r}; choose one of {list(CAMERAS)}")
         if not (isinstance(self.render_size, int) and self.render_size >= 1):

@@ -22,7 +22,7 @@ from stack.sim_dart.config import RGBA, SimConfig
 from stack.sim_dart.exceptions import SimConfigError
 from stack.sim_dart.randomization import DomainSample, add_noise, sample_domain
 from stack.sim_dart.renderer import Renderer
-from stack.sim_dart.world import ArmWorld, Contact, SimState
+from stack.sim_dart.world import ArmWorld, Contact, SimState, object_height
 
 START_INSET = 0.01
 """Distance a start away from home keeps from the workspace box's faces [m]."""
@@ -119,14 +119,13 @@ class SimDriver(ArmDriver):
         self.episode_seed = int(self._seeds.integers(2**31)) if seed is None else int(seed)
         placement, domain, noise = np.random.SeedSequence(self.episode_seed).spawn(3)
         object_xy_yaw = world.sample_object_pose(np.random.default_rng(placement))
-        state = world.reset(object_xy_yaw=object_xy_yaw)
+        positions = None  # home
         if start_offset is not None:
-            start = world.object_pose()[:3, 3] + np.asarray(start_offset, dtype=float)
+            x, y, _ = object_xy_yaw
+            centre = (x, y, object_height(self.config.object) / 2.0)  # where reset places it
             low, high = np.add(WORKSPACE.low, START_INSET), np.subtract(WORKSPACE.high, START_INSET)
-            start = np.clip(start, low, high)
-            positions = world.positions_at(start)
-            if positions is not None:
-                state = world.reset(positions=positions, object_xy_yaw=object_xy_yaw)
+            positions = world.positions_at(np.clip(np.add(centre, start_offset), low, high))
+        state = world.reset(positions=positions, object_xy_yaw=object_xy_yaw)
         self._noise = np.random.default_rng(noise)
         self._apply_domain(np.random.default_rng(domain))
         return state

@@ -293,19 +293,20 @@ class ArmWorld:
 
     def reachable(self, position: NDArray[np.float64], yaw: float = 0.0) -> bool:
         """Whether the TCP reaches ``position`` (3,) [m] with the gripper pointing down at ``yaw`` [rad]."""
-        if self._ik is None:
-            self._ik = TcpIk()
-        return self._ik.solve(position, down_rotation(yaw), self.home_positions).converged
+        return self.positions_at(position, yaw) is not None
 
-    def positions_at(self, position: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    def positions_at(
+        self, position: NDArray[np.float64], yaw: float | None = None
+    ) -> NDArray[np.float64] | None:
         """Arm joint positions (6,) [rad] that put the TCP at ``position`` (3,) [m], gripper down.
 
-        The gripper's yaw is the home pose's, the solve starts from home; None where the arm cannot
-        reach ``position`` so.
+        The gripper's yaw is ``yaw`` [rad] (default: the home pose's), the solve starts from home;
+        None where the arm cannot reach ``position`` so.
         """
         if self._ik is None:
             self._ik = TcpIk()
-        solution = self._ik.solve(position, down_rotation(self.config.home_yaw), self.home_positions)
+        rotation = down_rotation(self.config.home_yaw if yaw is None else yaw)
+        solution = self._ik.solve(position, rotation, self.home_positions)
         return solution.positions if solution.converged else None
 
     def reset(
