@@ -24,6 +24,7 @@ bench:
 	$(PY) bench/ik.py
 	$(PY) bench/render.py
 	$(PY) bench/env.py
+	$(PY) bench/rollout.py
 	$(PY) bench/observation.py
 	$(PY) bench/exploration.py
 	$(PY) bench/bus.py

@@ -19,7 +19,7 @@ projects the paper's whole schedule (50 epochs of 4000 steps) from the measured 
 
 With ``--steps 200000`` both trainers run the paper's whole schedule (50 epochs of 4000 steps),
 which is what the 2x goal is about; ``--no-variants`` then leaves out the float32 and ``minibatch``
-runs (with ``--num-envs 2``, ours takes about 16 min here and SB3 30).
+runs (with ``--num-envs 2``, ours takes about 16 min here and SB3 27).
 
 The env is ``stack/ArmGrasp-v0`` in training's default reward and observation modes (what
 ``python -m stack.policy.train`` trains on; ``--reward-mode`` picks another reward) when it is
@@ -56,7 +56,7 @@ from stack.policy.config import NetworkConfig, Precision, RewardMode, TrainConfi
 from stack.policy.networks import OBS_SHAPE, ActorCritic, preprocess
 from stack.policy.ppo import PPO, update_dtype
 from stack.policy.rewards import REWARDS
-from stack.policy.train import make_env_factory, train, tune_allocator
+from stack.policy.train import make_env_factory, rollout_mode, train, tune_allocator
 
 ARM_ENV = "stack/ArmGrasp-v0"
 PAPER_EPOCHS, PAPER_STEPS = 50, 4000
@@ -153,6 +153,7 @@ def run_ours(
         / sum(r["pi_steps"] + r["v_steps"] for r in rows),
         "epoch_s": wall / epochs,
         "success_rate_last_epoch": rows[-1]["success_rate"],
+        "rollout": rollout_mode(config),
     }
 
 
@@ -200,6 +201,14 @@ def main() -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
 
+    try:  # before anything runs: ours alone may take a quarter of an hour
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        print(
+            "error: stable-baselines3 is not installed; `make bench` installs it (with the other peers)",
+            file=sys.stderr,
+        )
+        return 2
     tune_allocator()
     torch.set_num_threads(args.threads)
     use_arm = args.env == "arm" or (args.env == "auto" and ARM_ENV in gym.registry)
@@ -261,6 +270,7 @@ def main() -> int:
         "ours_rollout_s_per_epoch": ours["rollout_s_per_epoch"],
         "ours_update_s_per_epoch": ours["update_s_per_epoch"],
         "ours_pi_steps_per_epoch": ours["pi_steps_per_epoch"],
+        "ours_rollout": ours["rollout"],
         "sb3_steps": sb3["steps"],
         "ours_success_rate_last_epoch": ours["success_rate_last_epoch"],
         "sb3_success_rate_last_100_episodes": sb3["success_rate_last_100"],
@@ -307,7 +317,7 @@ def main() -> int:
             f"{ours['pi_steps_per_epoch']:.0f} and {ours32['pi_steps_per_epoch']:.0f}"
         )
     print(
-        f"ours per epoch: rollout {ours['rollout_s_per_epoch']:.1f} s, "
+        f"ours per epoch: rollout {ours['rollout_s_per_epoch']:.1f} s ({ours['rollout']}), "
         f"update {ours['update_s_per_epoch']:.1f} s "
         f"({ours['pi_steps_per_epoch']:.0f} policy steps before the KL stop, 80 value steps)"
     )

@@ -1,9 +1,12 @@
+import functools
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -259,3 +262,51 @@ def test_a_command_bigger_than_a_pipe_holds_reaches_the_worker():
     finally:
         big.close()
         plain.close()
+
+
+def _where_and_what(env: gym.Env, size: int) -> tuple[int, int, np.ndarray]:
+    """(process id, the env's observation size, an array of ``size`` bytes from the env's reset)."""
+    obs, _ = env.reset(seed=size)
+    return os.getpid(), int(np.asarray(obs).size), np.full(size, obs.flat[0], np.uint8)
+
+
+def _raise_in(env: gym.Env, message: str) -> None:
+    raise RuntimeError(message)
+
+
+@pytest.mark.timeout(60)
+def test_call_each_runs_each_call_in_its_envs_process_and_returns_in_order():
+    envs = make_vector_env(make_point, 3)
+    try:
+        # The second answer does not fit the shared block and comes over the pipe.
+        sizes = [10, 3 << 20, 20]
+        results = envs.call_each([functools.partial(_where_and_what, size=s) for s in sizes])
+        pids = [pid for pid, _, _ in results]
+        assert pids[0] == os.getpid()
+        assert len(set(pids)) == 3
+        assert [len(array) for _, _, array in results] == sizes
+        assert all(size == 4 * point_env.SIZE * point_env.SIZE for _, size, _ in results)
+        with pytest.raises(InvalidConfig, match="2 calls for 3 envs"):
+            envs.call_each([functools.partial(_where_and_what, size=1)] * 2)
+    finally:
+        envs.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_call_that_raises_names_its_env_and_the_envs_go_on():
+    envs = make_vector_env(make_point, 2)
+    try:
+        calls: list[Callable[[gym.Env], Any]] = [
+            functools.partial(_where_and_what, size=1),
+            functools.partial(_raise_in, message="no rollout"),
+        ]
+        raised = r"env 1 \(in its worker process\) raised RuntimeError\('no rollout'"
+        with pytest.raises(PolicyError, match=raised):
+            envs.call_each(calls)
+        with pytest.raises(RuntimeError, match="here too"):  # env 0 raises as it is
+            envs.call_each([functools.partial(_raise_in, message="here too"), calls[0]])
+        envs.reset(seed=0)
+        obs, *_ = envs.step(np.zeros((2, 3), np.float32))
+        assert obs.shape == (2, 4, point_env.SIZE, point_env.SIZE)
+    finally:
+        envs.close()

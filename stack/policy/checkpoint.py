@@ -43,7 +43,7 @@ KEYS = (
     "log_rows",
 )
 """Keys every checkpoint holds."""
-RESUMABLE_FIELDS = ("epochs", "out_dir", "resume", "progress", "tensorboard")
+RESUMABLE_FIELDS = ("epochs", "out_dir", "resume", "progress", "tensorboard", "rollout")
 """TrainConfig fields that may differ between a checkpoint and the run that resumes it; every other
 field changes the result and must match."""
 

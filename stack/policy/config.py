@@ -21,6 +21,8 @@ ObsMode = Literal["rgbd", "gray4"]
 """Observation modes of the task environment (``obs_mode``): RGB + depth, or four stacked gray frames."""
 Precision = Literal["auto", "bfloat16", "float32"]
 """Number format of the update's forward and backward passes (:attr:`PPOConfig.precision`)."""
+RolloutMode = Literal["auto", "per_env", "lockstep"]
+"""How several envs step through an epoch (:attr:`TrainConfig.rollout`)."""
 PresetName = Literal["paper", "minibatch"]
 """Names of :data:`PRESETS`."""
 
@@ -147,6 +149,13 @@ class TrainConfig:
     num_envs: int = 1
     """Environments stepped in parallel; when > 1, env 0 in the trainer's process and each other in a
     worker process (``stack.policy.vector.InlineVectorEnv``)."""
+    rollout: RolloutMode = "auto"
+    """How several envs step through an epoch. ``per_env``: each env collects all its steps at once in
+    its own process with a copy of the policy, so that the grasp simulated inside one env's reaching
+    step (some 50 control periods) does not hold up the others; ``lockstep``: all envs step together,
+    one batched policy step per step. Both give the same numbers, bit for bit
+    (``stack.policy.rollout``). ``auto``: ``per_env`` while there is a core per env (the case
+    ``bench/rollout.py`` measures), else ``lockstep``."""
     out_dir: Path = Path("runs/ppo")
     """Folder of the run: checkpoint.pt, progress.csv, tb/ (TensorBoard), reward_curve.png."""
     resume: bool = False

@@ -176,6 +176,32 @@ class ActorCritic(nn.Module):
         return action, value, self.pi.log_prob(mu, action)
 
     @torch.no_grad()
+    def step_row(
+        self, obs: torch.Tensor, generator: torch.Generator, row: int, rows: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Row ``row`` of :meth:`step` on a batch of ``rows`` observations, for one observation.
+
+        Bit for bit what the batched step gives ``obs`` (4, 84, 84) uint8 at that row, whatever the
+        other rows hold, and it draws the same noise. The convolutions run on ``obs`` alone (their
+        results do not depend on the batch); the fully connected layers, whose kernels do, on
+        ``rows`` copies of its features (tests/test_policy_rollout.py).
+
+        Returns:
+            action (act_dim,), value (), log-probability ().
+        """
+        x = preprocess(obs[None], self.obs_shape)
+        features = self.pi.trunk.fc(self.pi.trunk.conv(x).repeat(rows, 1))
+        mu = self.pi.mu(features)
+        if self.cfg.shared_trunk:
+            v_features = features
+        else:
+            v_features = self.v.trunk.fc(self.v.trunk.conv(x).repeat(rows, 1))
+        value = self.v.v(v_features).squeeze(-1)
+        noise = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+        action = mu + torch.exp(self.pi.log_std) * noise
+        return action[row], value[row], self.pi.log_prob(mu, action)[row]
+
+    @torch.no_grad()
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """Values (batch,) of (batch, 4, 84, 84) uint8 observations."""
         return self.v(preprocess(obs, self.obs_shape))

@@ -1,7 +1,8 @@
 """PPO training loop and its command line: ``python -m stack.policy.train --help``.
 
 Each epoch resets every env with a seed drawn from (seed, epoch), collects ``steps_per_epoch``
-steps, bootstraps the open episodes with the critic's value, updates once, logs one row (CSV and
+steps (``--rollout``: each env its share in its own process, or all envs in lockstep; the same
+numbers), bootstraps the open episodes with the critic's value, updates once, logs one row (CSV and
 TensorBoard) and writes the checkpoint. Because an epoch depends only on the checkpointed state and
 on (seed, epoch), ``--resume`` after a kill gives the same parameters, bit for bit, as a run that was
 never killed. At the end the reward curve is drawn to ``reward_curve.png``.
@@ -19,8 +20,9 @@ import os
 import random
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -46,6 +48,7 @@ from stack.policy.config import TrainConfig, config_to_dict, get_preset
 from stack.policy.exceptions import CheckpointError, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic
 from stack.policy.ppo import PPO, UPDATE_DTYPES, PPOBuffer, dtype_name, native_bf16, update_dtype
+from stack.policy.rollout import PolicyCopy, Trajectory, collect, collect_with_copy
 from stack.policy.vector import make_vector_env
 
 EnvFactory = Callable[[], gym.Env]
@@ -210,8 +213,52 @@ class VectorEnvs:
                 success[i] = bool(final_info["is_success"][i])
         return EnvStep(obs, np.asarray(reward, dtype=np.float64), terminated, truncated, final_obs, success)
 
+    def call_each(self, calls: Sequence[Callable[[gym.Env], Any]]) -> list[Any]:
+        """``calls[i](env i)`` for every env at once (``InlineVectorEnv.call_each``)."""
+        return self.envs.call_each(calls)
+
     def close(self) -> None:
         self.envs.close()
+
+
+Step = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, EnvStep]
+"""One step of a rollout: the observations, the sampled actions, their values and log-probabilities,
+and what the envs did."""
+
+
+def rollout_mode(config: TrainConfig) -> str:
+    """``config.rollout`` with ``auto`` resolved: ``per_env`` or ``lockstep`` (one env: lockstep)."""
+    if config.num_envs == 1:
+        return "lockstep"
+    if config.rollout != "auto":
+        return config.rollout
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return "per_env" if config.num_envs <= cores else "lockstep"
+
+
+def trajectory_steps(trajectories: Sequence[Trajectory]) -> Iterator[Step]:
+    """The per-env trajectories as the steps of a lockstep rollout, in order."""
+    steps = len(trajectories[0].reward)
+    for t in range(steps):
+        obs = np.stack([tr.obs[t] for tr in trajectories])
+        nxt = np.stack([tr.obs[t + 1] if t + 1 < steps else tr.last_obs for tr in trajectories])
+        final_obs = nxt  # read only where an episode ended
+        if any(t in tr.final_obs for tr in trajectories):
+            final_obs = np.stack([tr.final_obs.get(t, nxt[i]) for i, tr in enumerate(trajectories)])
+        yield (
+            obs,
+            np.stack([tr.action[t] for tr in trajectories]),
+            np.array([tr.value[t] for tr in trajectories], dtype=np.float32),
+            np.array([tr.logp[t] for tr in trajectories], dtype=np.float32),
+            EnvStep(
+                obs=nxt,
+                reward=np.array([tr.reward[t] for tr in trajectories], dtype=np.float64),
+                terminated=np.array([tr.terminated[t] for tr in trajectories]),
+                truncated=np.array([tr.truncated[t] for tr in trajectories]),
+                final_obs=final_obs,
+                success=np.array([tr.success[t] for tr in trajectories]),
+            ),
+        )
 
 
 def start_near_probability(config: TrainConfig, epoch: int) -> float | None:
@@ -341,9 +388,10 @@ class Trainer:
         if self.ppo.dtype == torch.bfloat16 and not native:
             why += "; emulated here, several times slower than float32"
         start = f", resuming after epoch {self.start_epoch}" if self.start_epoch else ""
+        envs = f"{config.num_envs} envs ({rollout_mode(config)})" if config.num_envs > 1 else "1 env"
         return (
             f"training {config.env_id} ({config.reward_mode}, seed {config.seed}, preset {config.preset}): "
-            f"{config.epochs} epochs x {config.steps_per_epoch} steps, {config.num_envs} env(s){start}; "
+            f"{config.epochs} epochs x {config.steps_per_epoch} steps, {envs}{start}; "
             f"updates in {dtype} ({why})"
         )
 
@@ -402,19 +450,20 @@ class Trainer:
         start = time.perf_counter()
         start_near = start_near_probability(config, epoch)
         options = None if start_near is None else {"start_near_probability": start_near}
-        obs = envs.reset(epoch_seeds(config.seed, epoch, n), options)
+        seeds = epoch_seeds(config.seed, epoch, n)
         ep_ret, ep_len = np.zeros(n), np.zeros(n, dtype=np.int64)
         returns: list[float] = []
         lengths: list[int] = []
         successes: list[bool] = []
         self.ac.eval()
         torch.set_num_threads(config.rollout_threads)
-        for _ in range(buffer.size):
-            action, value, logp = self.ac.step(torch.from_numpy(obs), self.sampler)
-            action_np = action.numpy()
-            # The env gets the clipped action; the buffer keeps the sample, whose logp was computed.
-            result = envs.step(np.clip(action_np, -1.0, 1.0))
-            buffer.store(obs, action_np, result.reward, value.numpy(), logp.numpy())
+        if isinstance(envs, VectorEnvs) and rollout_mode(config) == "per_env":
+            steps = trajectory_steps(self._per_env(envs, seeds, options, buffer.size, bar))
+        else:
+            steps = self._lockstep(envs, seeds, options, buffer.size, bar)
+        obs = np.empty(0)
+        for obs, action, value, logp, result in steps:
+            buffer.store(obs, action, result.reward, value, logp)
             ep_ret += result.reward
             ep_len += 1
             ended: list[int] = np.flatnonzero(result.terminated | result.truncated).tolist()
@@ -432,7 +481,6 @@ class Trainer:
                     successes.append(bool(result.success[i]))
                     ep_ret[i], ep_len[i] = 0.0, 0
             obs = result.obs
-            bar.update(n)
         open_paths = [i for i in range(n) if buffer.path_start[i] < buffer.ptr]
         if open_paths:
             values = self.ac.value(torch.from_numpy(obs[open_paths]))
@@ -473,6 +521,54 @@ class Trainer:
             "update_s": update_s,
             "steps_per_s": config.steps_per_epoch / (rollout_s + update_s),
         }
+
+    def _lockstep(
+        self,
+        envs: SingleEnv | VectorEnvs,
+        seeds: list[int],
+        options: dict[str, Any] | None,
+        steps: int,
+        bar: tqdm,
+    ) -> Iterator[Step]:
+        """The rollout's steps, all envs at once: one batched policy step, then every env steps."""
+        obs = envs.reset(seeds, options)
+        for _ in range(steps):
+            action, value, logp = self.ac.step(torch.from_numpy(obs), self.sampler)
+            action_np = action.numpy()
+            # The env gets the clipped action; the buffer keeps the sample, whose logp was computed.
+            result = envs.step(np.clip(action_np, -1.0, 1.0))
+            yield obs, action_np, value.numpy(), logp.numpy(), result
+            obs = result.obs
+            bar.update(envs.num_envs)
+
+    def _per_env(
+        self, envs: VectorEnvs, seeds: list[int], options: dict[str, Any] | None, steps: int, bar: tqdm
+    ) -> list[Trajectory]:
+        """Every env's trajectory, each collected in its own process (``stack.policy.rollout``)."""
+        n = envs.num_envs
+        common: dict[str, Any] = {"steps": steps, "num_envs": n, "options": options}
+        copy = PolicyCopy.of(self.ac, self.sampler)
+        here = partial(
+            collect,
+            ac=self.ac,
+            sampler=self.sampler,
+            index=0,
+            seed=seeds[0],
+            on_step=lambda: bar.update(n),
+            **common,
+        )
+        there = [
+            partial(
+                collect_with_copy,
+                policy=copy,
+                threads=self.config.rollout_threads,
+                index=i,
+                seed=seeds[i],
+                **common,
+            )
+            for i in range(1, n)
+        ]
+        return envs.call_each([here, *there])
 
     def _save(self, epochs_done: int) -> None:
         save_checkpoint(

@@ -5,7 +5,8 @@ processes: on the 2-core machine two envs then keep both cores busy, where gymna
 ``AsyncVectorEnv`` (a worker per env) also wakes a third, waiting process on every step and
 spends part of each step's time on the pipes and on waking the workers (``python bench/env.py``
 runs both). Its steps are gymnasium's same-step autoreset, the observations, rewards, ends and
-infos the same as ``AsyncVectorEnv``'s (tests/test_policy_vector.py).
+infos the same as ``AsyncVectorEnv``'s (tests/test_policy_vector.py). ``call_each`` runs a function
+on every env in the env's own process, all at once (a whole rollout, ``stack.policy.rollout``).
 
 A step crosses to a worker and back through a block of shared memory per worker: the action and
 the observation as raw bytes when they are arrays of the env's Box spaces, the rest of the
@@ -197,12 +198,13 @@ def _nbytes(layout: tuple[np.dtype[Any], tuple[int, ...]] | None) -> int:
 def _worker(
     make_env: CloudpickleWrapper, pipe: Connection, parent_end: Connection, channel: _Channel, spin: float
 ) -> None:
-    """Serve steps through ``channel`` and ``("reset", (seed, options))`` / ``("close", None)`` on ``pipe``.
+    """Serve steps through ``channel``, and resets, calls and the close through ``pipe``.
 
-    Woken by ``channel.go``: for ``_STEP`` the action is in the block; for ``_PIPE`` the command
-    waits on the pipe. The answer goes in the block (``("ok_obs", (reward, terminated, truncated,
-    info))`` with the observation in its place, or any ``(status, payload)`` pickled), or on the
-    pipe when it does not fit, and ``channel.done`` says it is there.
+    The pipe's commands: ``("reset", (seed, options))``, ``("call", fn)`` (answers ``fn(env)``),
+    ``("close", None)``. Woken by ``channel.go``: for ``_STEP`` the action is in the block; for
+    ``_PIPE`` the command waits on the pipe. The answer goes in the block (``("ok_obs", (reward,
+    terminated, truncated, info))`` with the observation in its place, or any ``(status, payload)``
+    pickled), or on the pipe when it does not fit, and ``channel.done`` says it is there.
     """
     parent_end.close()
     head, action_view, obs_view, room = channel.views()
@@ -213,6 +215,7 @@ def _worker(
         env = make_env()
         pipe.send(("ok", (env.observation_space, env.action_space, env.metadata)))
         while _wait(channel.go, spin, parent_alive):
+            data: Any
             if head[0] == _STEP and action_view is not None:
                 command, data = "step", action_view.copy()
             else:
@@ -223,6 +226,8 @@ def _worker(
                 elif command == "reset":
                     seed, options = data
                     result = env.reset(seed=seed, options=options)
+                elif command == "call":
+                    result = data(env)
                 elif command == "close":
                     break
                 else:
@@ -358,6 +363,19 @@ class InlineVectorEnv(gym.vector.VectorEnv):
             np.array([r[3] for r in results], dtype=np.bool_),
             infos,
         )
+
+    def call_each(self, calls: Sequence[Callable[[gym.Env], Any]]) -> list[Any]:
+        """``calls[i](env i)`` for every env at once: the first here, the others in their workers.
+
+        For work of many steps that needs nothing from this process meanwhile (a whole rollout):
+        each worker answers when its call returns. ``calls[1:]`` must pickle (module-level
+        functions, ``functools.partial`` of them); their results come back pickled, on the pipe
+        when they do not fit the shared block. The envs are left as the calls leave them.
+        """
+        if len(calls) != self.num_envs:
+            raise InvalidConfig(f"{len(calls)} calls for {self.num_envs} envs")
+        self._send("call", list(calls[1:]))
+        return [self._local(lambda: calls[0](self.env)), *self._receive()]
 
     def close_extras(self, **kwargs: Any) -> None:
         """Stop the workers (each closes its env) and close env 0."""
