@@ -171,9 +171,8 @@ class ActorCritic(nn.Module):
         mu = self.pi.mu(features)
         v_features = features if self.cfg.shared_trunk else self.v.trunk(x)
         value = self.v.v(v_features).squeeze(-1)
-        noise = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
-        action = mu + torch.exp(self.pi.log_std) * noise
-        return action, value, self.pi.log_prob(mu, action)
+        action, logp = self._sample(mu, generator)
+        return action, value, logp
 
     @torch.no_grad()
     def step_row(
@@ -197,9 +196,14 @@ class ActorCritic(nn.Module):
         else:
             v_features = self.v.trunk.fc(self.v.trunk.conv(x).repeat(rows, 1))
         value = self.v.v(v_features).squeeze(-1)
+        action, logp = self._sample(mu, generator)
+        return action[row], value[row], logp[row]
+
+    def _sample(self, mu: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions drawn around the means ``mu`` (batch, act_dim), and their log-probabilities."""
         noise = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
         action = mu + torch.exp(self.pi.log_std) * noise
-        return action[row], value[row], self.pi.log_prob(mu, action)[row]
+        return action, self.pi.log_prob(mu, action)
 
     @torch.no_grad()
     def value(self, obs: torch.Tensor) -> torch.Tensor:

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from stack.policy.config import NetworkConfig
 from stack.policy.networks import ActorCritic
+from stack.policy.vector import step_and_reset
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,8 +93,8 @@ def collect(
 ) -> Trajectory:
     """Reset ``env`` with ``seed`` and ``options``, then take ``steps`` steps with ``ac``'s samples.
 
-    ``env`` is env ``index`` of ``num_envs``; an episode that ends is reset at once (same-step
-    autoreset). ``sampler`` advances as the batched step's would.
+    ``env`` is env ``index`` of ``num_envs``; an episode that ends is reset at once, as the vector
+    env's workers do it (``step_and_reset``). ``sampler`` advances as the batched step's would.
     """
     obs, _ = env.reset(seed=seed, options=options)
     obs = np.asarray(obs)
@@ -112,12 +113,13 @@ def collect(
         actions[t] = action.numpy()
         values[t] = value.item()
         logps[t] = logp.item()
-        next_obs, reward, terminated[t], truncated[t], info = env.step(np.clip(actions[t], -1.0, 1.0))
+        next_obs, reward, terminated[t], truncated[t], info = step_and_reset(
+            env, np.clip(actions[t], -1.0, 1.0)
+        )
         rewards[t] = float(reward)
         if terminated[t] or truncated[t]:
-            final_obs[t] = np.asarray(next_obs)
-            success[t] = bool(info.get("is_success", False))
-            next_obs, _ = env.reset()
+            final_obs[t] = np.asarray(info["final_obs"])
+            success[t] = bool(info["final_info"].get("is_success", False))
         obs = np.asarray(next_obs)
         if on_step is not None:
             on_step()

@@ -83,7 +83,7 @@ StepResult = tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]
 """One env's (observation, reward, terminated, truncated, info) after a same-step autoreset."""
 
 
-def _step_and_reset(env: gym.Env, action: Any) -> StepResult:
+def step_and_reset(env: gym.Env, action: Any) -> StepResult:
     """One step; an episode that ends is reset at once, as gymnasium's same-step autoreset does."""
     obs, reward, terminated, truncated, info = env.step(action)
     if terminated or truncated:
@@ -222,7 +222,7 @@ def _worker(
                 command, data = pipe.recv()
             try:
                 if command == "step":
-                    result: Any = _step_and_reset(env, data)
+                    result: Any = step_and_reset(env, data)
                 elif command == "reset":
                     seed, options = data
                     result = env.reset(seed=seed, options=options)
@@ -340,7 +340,7 @@ class InlineVectorEnv(gym.vector.VectorEnv):
     ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Step every env with its row of ``actions``; the workers step while this process steps env 0."""
         self._send("step", list(actions[1:]))
-        local = self._local(lambda: _step_and_reset(self.env, actions[0]))
+        local = self._local(lambda: step_and_reset(self.env, actions[0]))
         rows = None
         if _fits(local[0], self._observations):  # the batch is filled in place, env 0's row first
             assert self._observations is not None
