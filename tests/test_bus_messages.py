@@ -480,6 +480,29 @@ def test_joint_arrays_of_any_layout_encode_as_rosbags_does() -> None:
         assert m.JOINT_COMMAND.encode(m.StampedJointCommand(positions, 0.25, 1.5)) == expected
 
 
+def test_joint_vectors_of_another_shape_are_refused_by_name() -> None:
+    """Six numbers per vector or a MessageError naming the vector, also where the counts add up."""
+    six = np.zeros(6)
+    bad: list[tuple[Any, Any, str]] = [
+        (np.zeros(5), six, "joint positions"),
+        (np.zeros(7), np.zeros(5), "joint positions"),  # 12 numbers in all, in the wrong places
+        (six, np.zeros(7), "joint velocities"),
+        (np.zeros((2, 3)), six, "joint positions"),
+        (np.float64(0.0), six, "joint positions"),
+        (six, [0.0] * 5, "joint velocities"),
+    ]
+    for positions, velocities, what in bad:
+        with pytest.raises(MessageError, match=what) as caught:
+            m.JOINT_STATE.encode(JointState(positions, velocities, 0.5, 1.0))
+        assert caught.value.problem is Problem.SHAPE
+        if what == "joint positions":
+            with pytest.raises(MessageError, match=what):
+                m.JOINT_COMMAND.encode(m.StampedJointCommand(positions, 0.5, 1.0))
+    counts = np.array([0, 1, 0, -1, 0, 1])  # integers encode as their float64 values
+    state = m.JOINT_STATE.decode(m.JOINT_STATE.encode(JointState(counts, counts, 0.5, 1.0)))
+    np.testing.assert_array_equal(state.positions, counts.astype(np.float64))
+
+
 def test_a_camera_stream_is_checked_on_every_frame() -> None:
     """After one checked frame, frames of the same size are read by comparison: still checked."""
     codec = m.ImageCodec()
