@@ -7,6 +7,8 @@ answers), three ways, each with one publisher and one subscriber per direction d
   with the sequence/time attachment; ``Node.subscribe`` in the answering process decodes and
   checks it (the drop-on-invalid path) and hands it to a callback that puts it back the same
   way; the sender's ``Node.subscribe`` decodes and checks the answer.
+- "decoded": "framed" (below) with the codec's decode and checks on receipt, in both processes;
+  the answer is the received bytes: "ours" less the encoding and the node's callback wrapper.
 - "framed": the same Zenoh calls as "ours" (the project's publishers, QoS, encoding and
   attachment, the attachment read on receipt, which "ours" reads only when a handler asks for
   ``seq`` or ``sent_ns``) with the payload bytes as they are: what the Zenoh framing costs apart
@@ -19,7 +21,9 @@ The modes alternate in blocks of ``--block`` round trips, in a different order e
 that changing machine load hits them alike; median and p99 over all blocks. The overhead is
 ours' median over raw's median, minus 1; "paired" is the median over rounds of the same ratio
 taken per round, between blocks run side by side, which drifts less when the machine's load
-changes during the run.
+changes during the run. The overhead is split the same way, per round between neighbouring modes:
+framing (framed - raw), decoding (decoded - framed: two decodes a round trip) and encoding with the
+node's callback (ours - decoded: two encodes).
 
 Also measured: one-way throughput (samples/s received and decoded in ``--seconds``), the codec
 alone against rosbags' serializer, and the closed loop's achievable rate: the arm, IK and policy
@@ -120,7 +124,7 @@ def _key(mode: str, direction: str, case: str) -> str:
     return f"{NAMESPACE}/{mode}/{direction}/{case}"
 
 
-MODES = ("ours", "framed", "raw")
+MODES = ("ours", "decoded", "framed", "raw")
 """Round-trip modes, see the module docstring."""
 
 
@@ -144,6 +148,9 @@ def pong(endpoint: str) -> None:
         ours: TypedPublisher[Any] = node.publisher(
             _key("ours", "pong", case.name), case.codec, control=case.control
         )
+        decoded: TypedPublisher[Any] = node.publisher(
+            _key("decoded", "pong", case.name), case.codec, control=case.control
+        )
         framed: TypedPublisher[Any] = node.publisher(
             _key("framed", "pong", case.name), case.codec, control=case.control
         )
@@ -152,6 +159,13 @@ def pong(endpoint: str) -> None:
         def answer_ours(sample: Received[Any], out: TypedPublisher[Any] = ours) -> None:
             out.put(sample.value)
 
+        def answer_decoded(
+            sample: zenoh.Sample, out: TypedPublisher[Any] = decoded, decode: Any = case.codec.decode
+        ) -> None:
+            payload = _framed_payload(sample)
+            decode(payload)
+            out.put_payload(payload)
+
         def answer_framed(sample: zenoh.Sample, out: TypedPublisher[Any] = framed) -> None:
             out.put_payload(_framed_payload(sample))
 
@@ -159,6 +173,7 @@ def pong(endpoint: str) -> None:
             out.put(sample.payload.to_bytes())
 
         node.subscribe(_key("ours", "ping", case.name), case.codec, answer_ours)
+        session.declare_subscriber(_key("decoded", "ping", case.name), answer_decoded)
         session.declare_subscriber(_key("framed", "ping", case.name), answer_framed)
         session.declare_subscriber(_key("raw", "ping", case.name), answer_raw)
 
@@ -193,6 +208,7 @@ class Pinger:
         self.node = Node("ping", BusConfig(connect=(endpoint,), namespace=NAMESPACE))
         self.answered = threading.Event()
         self.ours: dict[str, TypedPublisher[Any]] = {}
+        self.decoded: dict[str, TypedPublisher[Any]] = {}
         self.framed: dict[str, TypedPublisher[Any]] = {}
         self.raw: dict[str, zenoh.Publisher] = {}
         self.payloads: dict[str, bytes] = {}
@@ -202,6 +218,12 @@ class Pinger:
                 _key("ours", "ping", case.name), case.codec, control=case.control
             )
             self.node.subscribe(_key("ours", "pong", case.name), case.codec, lambda s: self.answered.set())
+            self.decoded[case.name] = self.node.publisher(
+                _key("decoded", "ping", case.name), case.codec, control=case.control
+            )
+            session.declare_subscriber(
+                _key("decoded", "pong", case.name), functools.partial(self._on_decoded, case.codec.decode)
+            )
             self.framed[case.name] = self.node.publisher(
                 _key("framed", "ping", case.name), case.codec, control=case.control
             )
@@ -211,6 +233,10 @@ class Pinger:
             )
             session.declare_subscriber(_key("raw", "pong", case.name), self._on_raw)
             self.payloads[case.name] = case.codec.encode(case.value)
+
+    def _on_decoded(self, decode: Callable[[bytes], Any], sample: zenoh.Sample) -> None:
+        decode(_framed_payload(sample))
+        self.answered.set()
 
     def _on_framed(self, sample: zenoh.Sample) -> None:
         _framed_payload(sample)
@@ -226,6 +252,8 @@ class Pinger:
         start = time.perf_counter()
         if mode == "ours":
             self.ours[case.name].put(case.value)
+        elif mode == "decoded":
+            self.decoded[case.name].put_payload(self.payloads[case.name])
         elif mode == "framed":
             self.framed[case.name].put_payload(self.payloads[case.name])
         else:
@@ -277,6 +305,17 @@ def paired_overhead(ours: list[list[float]], raw: list[list[float]]) -> float:
     """
     ratios = [statistics.median(a) / statistics.median(b) for a, b in zip(ours, raw, strict=True) if a and b]
     return statistics.median(ratios) - 1
+
+
+def paired_difference(more: list[list[float]], less: list[list[float]]) -> float:
+    """Median over rounds of the difference of two modes' block medians [µs], as paired_overhead."""
+    return statistics.median(
+        statistics.median(a) - statistics.median(b) for a, b in zip(more, less, strict=True) if a and b
+    )
+
+
+SPLIT = (("framing", "framed", "raw"), ("decoding", "decoded", "framed"), ("encoding", "ours", "decoded"))
+"""Parts of the overhead: name, the mode with it, the mode without it (see the module docstring)."""
 
 
 def measure_throughput(pinger: Pinger, case: Case, seconds: float) -> dict[str, float]:
@@ -488,7 +527,12 @@ def main() -> None:
         for case in CASES.values():
             rounds = measure_rtt(pinger, case, args.rounds, args.block)
             size = len(pinger.payloads[case.name])
-            for mode, prefix in (("ours", ""), ("framed", "framed_"), ("raw", "raw_")):
+            for mode, prefix in (
+                ("ours", ""),
+                ("decoded", "decoded_"),
+                ("framed", "framed_"),
+                ("raw", "raw_"),
+            ):
                 times = [rtt for block in rounds[mode] for rtt in block]
                 result[f"{prefix}{case.name}_rtt_median_us"] = statistics.median(times)
                 result[f"{prefix}{case.name}_rtt_p99_us"] = percentile(times, 99)
@@ -497,6 +541,8 @@ def main() -> None:
                 result[f"{case.name}_rtt_median_us"] / result[f"raw_{case.name}_rtt_median_us"] - 1
             )
             result[f"{case.name}_overhead_paired"] = paired_overhead(rounds["ours"], rounds["raw"])
+            for part, more, less in SPLIT:
+                result[f"{case.name}_{part}_us"] = paired_difference(rounds[more], rounds[less])
         for case in CASES.values():
             rates = measure_throughput(pinger, case, args.seconds)
             result[f"{case.name}_throughput_hz"] = rates["ours"]
@@ -532,20 +578,38 @@ def main() -> None:
     if args.json:
         print(json.dumps(result))
         return
-    columns = ("ours med", "framed med", "raw med", "ours p99", "raw p99", "overhead", "paired")
-    print(f"{'round trip [µs]':<22} " + " ".join(f"{c:>10}" for c in columns) + f" {'bytes':>7}")
+    columns = (
+        "ours med",
+        "decoded med",
+        "framed med",
+        "raw med",
+        "ours p99",
+        "raw p99",
+        "overhead",
+        "paired",
+    )
+    print(f"{'round trip [µs]':<22} " + " ".join(f"{c:>11}" for c in columns) + f" {'bytes':>7}")
     for name in CASES:
         figures = [
             result[f"{prefix}{name}_rtt_{stat}_us"]
-            for prefix, stat in (("", "median"), ("framed_", "median"), ("raw_", "median"), ("", "p99"))
+            for prefix, stat in (
+                ("", "median"),
+                ("decoded_", "median"),
+                ("framed_", "median"),
+                ("raw_", "median"),
+                ("", "p99"),
+            )
         ]
         figures.append(result[f"raw_{name}_rtt_p99_us"])
         print(
             f"{name:<22} "
-            + " ".join(f"{x:>10.1f}" for x in figures)
-            + f" {result[f'{name}_overhead']:>+10.1%} {result[f'{name}_overhead_paired']:>+10.1%}"
+            + " ".join(f"{x:>11.1f}" for x in figures)
+            + f" {result[f'{name}_overhead']:>+11.1%} {result[f'{name}_overhead_paired']:>+11.1%}"
             + f" {result[f'{name}_bytes']:>7}"
         )
+    print(f"\n{'overhead, paired [µs]':<22} " + " ".join(f"{part:>10}" for part, _, _ in SPLIT))
+    for name in CASES:
+        print(f"{name:<22} " + " ".join(f"{result[f'{name}_{part}_us']:>+10.1f}" for part, _, _ in SPLIT))
     print(f"\n{'throughput [1/s]':<22} {'ours':>9} {'raw':>9}")
     for name in CASES:
         print(
