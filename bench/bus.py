@@ -126,6 +126,8 @@ def _key(mode: str, direction: str, case: str) -> str:
 
 MODES = ("ours", "decoded", "framed", "raw")
 """Round-trip modes, see the module docstring."""
+PREFIX = {mode: "" if mode == "ours" else f"{mode}_" for mode in MODES}
+"""Prefix of each mode's keys in the JSON result (ours' keys have none)."""
 
 
 def _framed_payload(sample: zenoh.Sample) -> bytes:
@@ -160,7 +162,9 @@ def pong(endpoint: str) -> None:
             out.put(sample.value)
 
         def answer_decoded(
-            sample: zenoh.Sample, out: TypedPublisher[Any] = decoded, decode: Any = case.codec.decode
+            sample: zenoh.Sample,
+            out: TypedPublisher[Any] = decoded,
+            decode: Callable[[bytes], Any] = case.codec.decode,
         ) -> None:
             payload = _framed_payload(sample)
             decode(payload)
@@ -303,15 +307,19 @@ def paired_overhead(ours: list[list[float]], raw: list[list[float]]) -> float:
     Less sensitive than the ratio of the pooled medians to a machine whose load changes during the
     run; both are reported.
     """
-    ratios = [statistics.median(a) / statistics.median(b) for a, b in zip(ours, raw, strict=True) if a and b]
-    return statistics.median(ratios) - 1
+    return statistics.median(a / b for a, b in _round_medians(ours, raw)) - 1
 
 
 def paired_difference(more: list[list[float]], less: list[list[float]]) -> float:
     """Median over rounds of the difference of two modes' block medians [µs], as paired_overhead."""
-    return statistics.median(
-        statistics.median(a) - statistics.median(b) for a, b in zip(more, less, strict=True) if a and b
-    )
+    return statistics.median(a - b for a, b in _round_medians(more, less))
+
+
+def _round_medians(first: list[list[float]], second: list[list[float]]) -> list[tuple[float, float]]:
+    """Each round's block medians of two modes, over the rounds where both were answered."""
+    return [
+        (statistics.median(a), statistics.median(b)) for a, b in zip(first, second, strict=True) if a and b
+    ]
 
 
 SPLIT = (("framing", "framed", "raw"), ("decoding", "decoded", "framed"), ("encoding", "ours", "decoded"))
@@ -527,12 +535,7 @@ def main() -> None:
         for case in CASES.values():
             rounds = measure_rtt(pinger, case, args.rounds, args.block)
             size = len(pinger.payloads[case.name])
-            for mode, prefix in (
-                ("ours", ""),
-                ("decoded", "decoded_"),
-                ("framed", "framed_"),
-                ("raw", "raw_"),
-            ):
+            for mode, prefix in PREFIX.items():
                 times = [rtt for block in rounds[mode] for rtt in block]
                 result[f"{prefix}{case.name}_rtt_median_us"] = statistics.median(times)
                 result[f"{prefix}{case.name}_rtt_p99_us"] = percentile(times, 99)
@@ -578,29 +581,11 @@ def main() -> None:
     if args.json:
         print(json.dumps(result))
         return
-    columns = (
-        "ours med",
-        "decoded med",
-        "framed med",
-        "raw med",
-        "ours p99",
-        "raw p99",
-        "overhead",
-        "paired",
-    )
+    columns = (*(f"{mode} med" for mode in MODES), "ours p99", "raw p99", "overhead", "paired")
     print(f"{'round trip [µs]':<22} " + " ".join(f"{c:>11}" for c in columns) + f" {'bytes':>7}")
     for name in CASES:
-        figures = [
-            result[f"{prefix}{name}_rtt_{stat}_us"]
-            for prefix, stat in (
-                ("", "median"),
-                ("decoded_", "median"),
-                ("framed_", "median"),
-                ("raw_", "median"),
-                ("", "p99"),
-            )
-        ]
-        figures.append(result[f"raw_{name}_rtt_p99_us"])
+        figures = [result[f"{prefix}{name}_rtt_median_us"] for prefix in PREFIX.values()]
+        figures += [result[f"{name}_rtt_p99_us"], result[f"raw_{name}_rtt_p99_us"]]
         print(
             f"{name:<22} "
             + " ".join(f"{x:>11.1f}" for x in figures)
