@@ -26,7 +26,9 @@ framing (framed - raw), decoding (decoded - framed: two decodes a round trip) an
 node's callback (ours - decoded: two encodes).
 
 Also measured: one-way throughput (samples/s received and decoded in ``--seconds``), the codec
-alone against rosbags' serializer, and the closed loop's achievable rate: the arm, IK and policy
+alone against rosbags' serializer (a tight loop, so warm caches), the decode where it runs in the
+"decoded" round trips (between two waits on the bus, so cold caches: what the round trip pays; JSON
+``<case>_decode_in_round_trip_us``), and the closed loop's achievable rate: the arm, IK and policy
 nodes as three processes in lockstep (every step a full state -> image -> policy -> IK -> command
 chain) and in real time at a requested rate. In real time the arm node counts its ticks while the
 policy drives (from an episode's first command to its end: a reset and a grasp's close, lift and
@@ -216,6 +218,8 @@ class Pinger:
         self.framed: dict[str, TypedPublisher[Any]] = {}
         self.raw: dict[str, zenoh.Publisher] = {}
         self.payloads: dict[str, bytes] = {}
+        self.decode_ns: dict[str, list[int]] = {}
+        """Case -> the decode's own time [ns] in each "decoded" answer, timed where it runs."""
         session = self.node.session
         for case in CASES.values():
             self.ours[case.name] = self.node.publisher(
@@ -225,8 +229,10 @@ class Pinger:
             self.decoded[case.name] = self.node.publisher(
                 _key("decoded", "ping", case.name), case.codec, control=case.control
             )
+            self.decode_ns[case.name] = []
             session.declare_subscriber(
-                _key("decoded", "pong", case.name), functools.partial(self._on_decoded, case.codec.decode)
+                _key("decoded", "pong", case.name),
+                functools.partial(self._on_decoded, case.codec.decode, self.decode_ns[case.name]),
             )
             self.framed[case.name] = self.node.publisher(
                 _key("framed", "ping", case.name), case.codec, control=case.control
@@ -238,8 +244,11 @@ class Pinger:
             session.declare_subscriber(_key("raw", "pong", case.name), self._on_raw)
             self.payloads[case.name] = case.codec.encode(case.value)
 
-    def _on_decoded(self, decode: Callable[[bytes], Any], sample: zenoh.Sample) -> None:
-        decode(_framed_payload(sample))
+    def _on_decoded(self, decode: Callable[[bytes], Any], times: list[int], sample: zenoh.Sample) -> None:
+        payload = _framed_payload(sample)
+        start = time.perf_counter_ns()
+        decode(payload)
+        times.append(time.perf_counter_ns() - start)
         self.answered.set()
 
     def _on_framed(self, sample: zenoh.Sample) -> None:
@@ -546,6 +555,9 @@ def main() -> None:
             result[f"{case.name}_overhead_paired"] = paired_overhead(rounds["ours"], rounds["raw"])
             for part, more, less in SPLIT:
                 result[f"{case.name}_{part}_us"] = paired_difference(rounds[more], rounds[less])
+            decodes = pinger.decode_ns[case.name]
+            result[f"{case.name}_decode_in_round_trip_us"] = statistics.median(decodes) / 1e3
+            decodes.clear()
         for case in CASES.values():
             rates = measure_throughput(pinger, case, args.seconds)
             result[f"{case.name}_throughput_hz"] = rates["ours"]
@@ -600,11 +612,15 @@ def main() -> None:
         print(
             f"{name:<22} {result[f'{name}_throughput_hz']:>9.0f} {result[f'raw_{name}_throughput_hz']:>9.0f}"
         )
-    print(f"\n{'codec [µs]':<22} {'encode':>9} {'decode':>9} {'rosbags enc':>12} {'rosbags dec':>12}")
+    print(
+        f"\n{'codec [µs]':<22} {'encode':>9} {'decode':>9} {'rosbags enc':>12} {'rosbags dec':>12}"
+        f" {'decode in a round trip':>23}"
+    )
     for name in CASES:
         print(
             f"{name:<22} {result[f'{name}_encode_us']:>9.2f} {result[f'{name}_decode_us']:>9.2f} "
             f"{result[f'rosbags_{name}_encode_us']:>12.2f} {result[f'rosbags_{name}_decode_us']:>12.2f}"
+            f" {result[f'{name}_decode_in_round_trip_us']:>23.2f}"
         )
     if "loop_hz" in result:
         print(
