@@ -557,7 +557,6 @@ def main() -> None:
                 result[f"{case.name}_{part}_us"] = paired_difference(rounds[more], rounds[less])
             decodes = pinger.decode_ns[case.name]
             result[f"{case.name}_decode_in_round_trip_us"] = statistics.median(decodes) / 1e3
-            decodes.clear()
         for case in CASES.values():
             rates = measure_throughput(pinger, case, args.seconds)
             result[f"{case.name}_throughput_hz"] = rates["ours"]
