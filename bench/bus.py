@@ -26,7 +26,8 @@ framing (framed - raw), decoding (decoded - framed: two decodes a round trip) an
 node's callback (ours - decoded: two encodes).
 
 Also measured: one-way throughput (samples/s received and decoded in ``--seconds``), the codec
-alone against rosbags' serializer (a tight loop, so warm caches), the decode where it runs in the
+alone (a tight loop, so warm caches) against its Python implementation and rosbags' serializer
+(JSON ``fastpath``: whether the C part is built), the decode where it runs in the
 "decoded" round trips (between two waits on the bus, so cold caches: what the round trip pays; JSON
 ``<case>_decode_in_round_trip_us``), and the closed loop's achievable rate: the arm, IK and policy
 nodes as three processes in lockstep (every step a full state -> image -> policy -> IK -> command
@@ -360,7 +361,7 @@ def measure_throughput(pinger: Pinger, case: Case, seconds: float) -> dict[str, 
 
 
 def measure_codecs(repeat: int = 2000) -> dict[str, float]:
-    """Encode and decode alone [µs], ours against rosbags' generic serializer, per case."""
+    """Encode and decode alone [µs], ours (compiled, and the Python methods) and rosbags', per case."""
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)
@@ -381,6 +382,9 @@ def measure_codecs(repeat: int = 2000) -> dict[str, float]:
         message = store.deserialize_cdr(payload, msgtype)
         out[f"{case.name}_encode_us"] = best(functools.partial(codec.encode, value))
         out[f"{case.name}_decode_us"] = best(functools.partial(codec.decode, payload))
+        # The class's methods: the Python implementation that the compiled one hands the rest to.
+        out[f"python_{case.name}_encode_us"] = best(functools.partial(type(codec).encode, codec, value))
+        out[f"python_{case.name}_decode_us"] = best(functools.partial(type(codec).decode, codec, payload))
         out[f"rosbags_{case.name}_encode_us"] = best(functools.partial(store.serialize_cdr, message, msgtype))
         out[f"rosbags_{case.name}_decode_us"] = best(
             functools.partial(store.deserialize_cdr, payload, msgtype)
@@ -538,6 +542,7 @@ def main() -> None:
     result: dict[str, Any] = {
         "machine": platform.processor() or platform.machine(),
         "python": platform.python_version(),
+        "fastpath": m.FASTPATH,
     }
     try:
         pinger.wait_ready()
@@ -612,12 +617,14 @@ def main() -> None:
             f"{name:<22} {result[f'{name}_throughput_hz']:>9.0f} {result[f'raw_{name}_throughput_hz']:>9.0f}"
         )
     print(
-        f"\n{'codec [µs]':<22} {'encode':>9} {'decode':>9} {'rosbags enc':>12} {'rosbags dec':>12}"
-        f" {'decode in a round trip':>23}"
+        f"\n{'codec [µs]':<22} {'encode':>9} {'decode':>9} {'python enc':>11} {'python dec':>11}"
+        f" {'rosbags enc':>12} {'rosbags dec':>12} {'decode in a round trip':>23}"
+        + ("" if result["fastpath"] else "  (C part not built: encode/decode are Python's)")
     )
     for name in CASES:
         print(
             f"{name:<22} {result[f'{name}_encode_us']:>9.2f} {result[f'{name}_decode_us']:>9.2f} "
+            f"{result[f'python_{name}_encode_us']:>11.2f} {result[f'python_{name}_decode_us']:>11.2f} "
             f"{result[f'rosbags_{name}_encode_us']:>12.2f} {result[f'rosbags_{name}_decode_us']:>12.2f}"
             f" {result[f'{name}_decode_in_round_trip_us']:>23.2f}"
         )

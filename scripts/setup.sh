@@ -20,8 +20,14 @@ if [ ! -x .venv/bin/python ]; then
   python3.11 -m venv .venv 2>/dev/null || python3 -m venv .venv
 fi
 stamp=".venv/.installed-${extras//,/-}"
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.py -nt "$stamp" ] ||
+  [ stack/bus/_fastpath.c -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
+  # Also compiles the bus codecs' C part (setup.py); without a C compiler they run in Python.
   .venv/bin/python -m pip install -q -e ".[${extras}]"
   touch "$stamp"
+fi
+if ! .venv/bin/python -c "import stack.bus._fastpath" 2>/dev/null; then
+  echo "warning: the bus codecs' C part did not build (no C compiler or Python headers?); they run" \
+    "in Python, slower per sample. Install gcc and python3-dev, then: touch setup.py && $0 $extras" >&2
 fi

@@ -29,6 +29,13 @@ is read after one comparison. Decoded values are filled in without the frozen da
 ``__init__``. Anything else (a ROS 2 node's layout, big endian, a bad sample) goes through the
 field-by-field reader, which accepts exactly the same values and names the problem of a bad one
 (tests/test_bus_messages.py).
+
+Where the package's C part is built (``stack/bus/_fastpath.c``, compiled at install by setup.py),
+the joint state, joint command and image codec instances encode and decode through it: the same
+short paths in C, which hand everything else to the class's Python methods. A sample reaches its
+process on a cold cache, where each line of Python costs several times what it costs in a loop, so
+this takes most of the codec's share out of a round trip (bench/bus.py). The class's methods stay
+the reference: tests/test_bus_fastpath.py checks that both give the same bytes, values and errors.
 """
 
 from __future__ import annotations
@@ -51,6 +58,14 @@ from stack.bus.exceptions import MessageError, Problem
 from stack.drivers.interface import JointCommand, JointState
 from stack.robot.dh import JOINT_LIMITS, JOINT_NAMES
 from stack.robot.urdf import FINGER_TRAVEL, JOINT_VELOCITY_LIMITS
+
+try:
+    from stack.bus import _fastpath
+except ImportError:  # not built (setup.py: no C compiler at install); the Python implementation runs
+    _fastpath = None  # type: ignore[assignment]
+
+FASTPATH: bool = _fastpath is not None
+"""Whether the joint codecs' common case runs in C (``stack/bus/_fastpath.c``, built at install)."""
 
 T = TypeVar("T")
 
@@ -189,7 +204,9 @@ class Codec(abc.ABC, Generic[T]):
 
     A subclass implements ``encode`` and ``_decode``; ``decode`` adds the guarantee that nothing
     but :class:`MessageError` comes out of a bad payload. A codec with a short path for the bus's
-    own payloads overrides ``decode`` to try it first and hands anything else to this one.
+    own payloads overrides ``decode`` to try it first and hands anything else to this one; one
+    with a C part (``_compile``) encodes and decodes through it where it is built, the class's
+    methods taking what it hands on.
     """
 
     name: ClassVar[str]
@@ -198,6 +215,39 @@ class Codec(abc.ABC, Generic[T]):
     """ROS 2 message type, for example ``sensor_msgs/msg/JointState``."""
     limits: Limits = field(default=DEFAULT_LIMITS)
     """Ranges accepted on decode."""
+
+    def __post_init__(self) -> None:
+        # Where built, this instance's encode and decode are the C part's methods (see compiled).
+        if _fastpath is not None and (compiled := self._compile(*self._python_methods())) is not None:
+            object.__setattr__(self, "decode", compiled.decode)
+            object.__setattr__(self, "encode", compiled.encode)
+
+    def _python_methods(self) -> tuple[Callable[[bytes], T], Callable[[T], bytes]]:
+        return type(self).decode.__get__(self), type(self).encode.__get__(self)
+
+    def _compile(self, decode_fallback: Callable[[bytes], T], encode_fallback: Callable[[T], bytes]) -> Any:
+        """The C part for this codec's own layouts, None for a codec without one."""
+        return None
+
+    def compiled(
+        self,
+        decode_fallback: Callable[[bytes], T] | None = None,
+        encode_fallback: Callable[[T], bytes] | None = None,
+    ) -> Any:
+        """The codec's C part: ``decode(payload)`` and ``encode(value)``, as the class's methods.
+
+        What is not of its layouts goes to the fallbacks, by default the class's Python methods.
+
+        Raises:
+            RuntimeError: where the C part is not built, or the codec has none.
+        """
+        if _fastpath is None:
+            raise RuntimeError("stack/bus/_fastpath.c is not built: run scripts/setup.sh (it needs gcc)")
+        python_decode, python_encode = self._python_methods()
+        compiled = self._compile(decode_fallback or python_decode, encode_fallback or python_encode)
+        if compiled is None:
+            raise RuntimeError(f"{type(self).__name__} has no C part; its own methods do all the work")
+        return compiled
 
     @abc.abstractmethod
     def encode(self, value: T) -> bytes:
@@ -294,6 +344,8 @@ class _JointLayout:
         if not velocities:
             writer.u32(0)
         constants.append(bytes(writer.buffer[mark:]))
+        self.template = bytes(writer.buffer)
+        """A whole payload of this layout: stamp 0, every value 0.0."""
         values = f"{_JOINTS}d"
         self.struct = struct.Struct("<4siI" + values.join(f"{len(c)}s" for c in constants))
         assert self.struct.size == len(writer.buffer), "joint layout template and format disagree"
@@ -304,6 +356,13 @@ class _JointLayout:
         """Byte offset of the first position in the payload."""
         self.velocity_offset = self.position_offset + 8 * _JOINTS + len(constants[1]) if velocities else 0
         """Byte offset of the first velocity in the payload (0: a command has none)."""
+
+    def runs(self) -> tuple[tuple[int, int], ...]:
+        """(offset, length) of each constant byte run: the encapsulation header and :attr:`constants`."""
+        head, *rest = self.constants
+        ends = (self.position_offset, self.velocity_offset)[: len(rest)]
+        after = ((end + 8 * _JOINTS, len(run)) for end, run in zip(ends, rest, strict=True))
+        return ((0, len(ENCAPSULATION_LE)), (_START.size, len(head)), *after)
 
     def bounds(self, limits: Limits) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         """Lowest and highest accepted unpacked fields: a constant's low and high are the constant."""
@@ -415,6 +474,30 @@ class _JointCodec(Codec[T]):
 
     msgtype: ClassVar[str] = "sensor_msgs/msg/JointState"
     layout: ClassVar[_JointLayout]
+    value_type: ClassVar[type]
+    names: ClassVar[tuple[str, ...] | None]
+    """The value's ``names`` field, None where it has none."""
+
+    def _compile(self, decode_fallback: Callable[[bytes], T], encode_fallback: Callable[[T], bytes]) -> Any:
+        assert _fastpath is not None
+        layout = self.layout
+        p_low, p_high = self.limits.position_range
+        values = [(layout.position_offset + 8 * i, p_low[i], p_high[i]) for i in range(_JOINTS)]
+        if layout.velocities:
+            v_low, v_high = self.limits.velocity_range
+            values += [(layout.velocity_offset + 8 * i, v_low[i], v_high[i]) for i in range(_JOINTS)]
+        return _fastpath.JointLayout(
+            template=layout.template,
+            runs=layout.runs(),
+            values=tuple(values),
+            positions_at=layout.position_offset,
+            velocities_at=layout.velocity_offset,
+            finger_travel=FINGER_TRAVEL,
+            value_type=self.value_type,
+            names=self.names,
+            decode_fallback=decode_fallback,
+            encode_fallback=encode_fallback,
+        )
 
     @functools.cached_property
     def _fixed(self) -> tuple[int, Any, tuple[Any, ...], tuple[Any, ...], int, int]:
@@ -455,6 +538,8 @@ class JointStateCodec(_JointCodec[JointState]):
 
     name: ClassVar[str] = "joint_state"
     layout: ClassVar[_JointLayout] = _JointLayout(velocities=True)
+    value_type: ClassVar[type] = JointState
+    names: ClassVar[tuple[str, ...] | None] = JOINT_NAMES
 
     def encode(self, value: JointState) -> bytes:
         # The bus's own layout, one join: this runs for every joint state sent.
@@ -509,6 +594,8 @@ class JointCommandCodec(_JointCodec[StampedJointCommand]):
 
     name: ClassVar[str] = "joint_command"
     layout: ClassVar[_JointLayout] = _JointLayout(velocities=False)
+    value_type: ClassVar[type] = StampedJointCommand
+    names: ClassVar[tuple[str, ...] | None] = None
 
     def encode(self, value: StampedJointCommand) -> bytes:
         # As JointStateCodec.encode, for every joint command sent.
@@ -638,6 +725,22 @@ class ImageCodec(Codec[CameraImage]):
 
     name: ClassVar[str] = "image"
     msgtype: ClassVar[str] = "sensor_msgs/msg/Image"
+
+    def _compile(
+        self,
+        decode_fallback: Callable[[bytes], CameraImage],
+        encode_fallback: Callable[[CameraImage], bytes],
+    ) -> Any:
+        # A frame of no checked layout, a depth frame (its values are checked in Python) and
+        # pixels that are not a C-contiguous array go to the fallbacks.
+        assert _fastpath is not None
+        return _fastpath.ImageLayouts(
+            layouts=self._layouts,
+            value_type=CameraImage,
+            head_of=_image_head,
+            decode_fallback=decode_fallback,
+            encode_fallback=encode_fallback,
+        )
 
     @functools.cached_property
     def _layouts(self) -> dict[int, _ImageLayout]:
