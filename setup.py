@@ -13,7 +13,6 @@ setup(
             "stack.bus._fastpath",
             sources=["stack/bus/_fastpath.c"],
             include_dirs=[numpy.get_include()],
-            extra_compile_args=["-O2"],
             optional=True,
         )
     ]

@@ -609,6 +609,11 @@ static struct PyModuleDef module = {
 PyMODINIT_FUNC
 PyInit__fastpath(void)
 {
+#if PY_BIG_ENDIAN
+    /* The payloads are little endian and read here with plain copies: leave them to Python. */
+    PyErr_SetString(PyExc_ImportError, "stack.bus._fastpath reads little-endian payloads on little-endian hosts only");
+    return NULL;
+#endif
     import_array();
     if (PyType_Ready(&JointLayoutType) < 0 || PyType_Ready(&ImageLayoutsType) < 0)
         return NULL;
