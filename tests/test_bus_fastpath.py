@@ -394,6 +394,12 @@ def test_a_layout_beyond_its_template_is_refused() -> None:
             _fastpath.JointLayout(**{**good, **change})
     with pytest.raises(TypeError):
         _fastpath.JointLayout(**{**good, "decode_fallback": None})
+    for kind in (_fastpath.JointLayout, _fastpath.ImageLayouts):
+        bare: Any = kind.__new__(kind)  # never initialised: refused, not a crash
+        with pytest.raises(RuntimeError, match="not initialised"):
+            bare.decode(b"")
+        with pytest.raises(RuntimeError, match="not initialised"):
+            bare.encode(None)
 
 
 def test_without_the_compiled_part_the_python_codecs_do_everything() -> None:

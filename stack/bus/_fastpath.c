@@ -210,9 +210,20 @@ new_value(PyTypeObject *type, PyObject **dict)
     return value;
 }
 
+static int
+ready(void *field)
+{
+    /* Whether __init__ ran: a bare __new__ leaves every reference NULL. */
+    if (field == NULL)
+        PyErr_SetString(PyExc_RuntimeError, "layout not initialised: call the type with its arguments");
+    return field != NULL;
+}
+
 static PyObject *
 joint_decode(JointLayout *self, PyObject *payload)
 {
+    if (!ready(self->template))
+        return NULL;
     if (!PyBytes_CheckExact(payload) || PyBytes_GET_SIZE(payload) != self->size)
         return PyObject_CallOneArg(self->decode_fallback, payload);
     const char *bytes = PyBytes_AS_STRING(payload);
@@ -295,6 +306,8 @@ payload_start(PyObject *stamp_object, char *out)
 static PyObject *
 joint_encode(JointLayout *self, PyObject *value)
 {
+    if (!ready(self->template))
+        return NULL;
     char arm[8 * ARM], velocities[8 * ARM], start[12];
     PyObject *stamp = NULL, *positions = NULL, *velocity = NULL, *gripper = NULL, *result = NULL;
     int fast = (stamp = PyObject_GetAttr(value, s_stamp)) != NULL && payload_start(stamp, start) &&
@@ -493,6 +506,8 @@ image_decode(ImageLayouts *self, PyObject *payload)
 {
     /* A frame like the last fully checked one of its size (its layout, recorded by the Python
      * reader) is read after one comparison; anything else, depth included, goes to the fallback. */
+    if (!ready(self->layouts))
+        return NULL;
     if (!PyBytes_CheckExact(payload))
         return PyObject_CallOneArg(self->decode_fallback, payload);
     PyObject *key = PyLong_FromSsize_t(PyBytes_GET_SIZE(payload));
@@ -547,6 +562,8 @@ image_head(ImageLayouts *self, PyObject *frame_id, PyArrayObject *data)
 static PyObject *
 image_encode(ImageLayouts *self, PyObject *value)
 {
+    if (!ready(self->layouts))
+        return NULL;
     char start[12];
     PyObject *stamp = NULL, *data = NULL, *frame_id = NULL, *result = NULL;
     int fast = (stamp = PyObject_GetAttr(value, s_stamp)) != NULL && payload_start(stamp, start) &&
