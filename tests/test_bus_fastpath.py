@@ -394,6 +394,11 @@ def test_a_layout_beyond_its_template_is_refused() -> None:
             _fastpath.JointLayout(**{**good, **change})
     with pytest.raises(TypeError):
         _fastpath.JointLayout(**{**good, "decode_fallback": None})
+    reused: Any = _fastpath.JointLayout(**good)
+    with pytest.raises(ValueError, match="outside"):
+        reused.__init__(**{**good, "runs": ((size - 2, 4),)})  # a failed second __init__ ...
+    with pytest.raises(RuntimeError, match="not initialised"):
+        reused.decode(layout.template)  # ... leaves nothing half set to read with
     for kind in (_fastpath.JointLayout, _fastpath.ImageLayouts):
         bare: Any = kind.__new__(kind)  # never initialised: refused, not a crash
         with pytest.raises(RuntimeError, match="not initialised"):

@@ -75,22 +75,29 @@ joint_dealloc(JointLayout *self)
 }
 
 static int
-read_span(PyObject *item, Py_ssize_t size, Py_ssize_t width, Py_ssize_t *at, Py_ssize_t *len)
+check_span(Py_ssize_t at, Py_ssize_t len, Py_ssize_t size)
 {
-    /* (offset, length) with length = width when width > 0; both within the payload. */
-    if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) < 1) {
-        PyErr_SetString(PyExc_TypeError, "expected a tuple starting with an offset");
-        return -1;
-    }
-    *at = PyLong_AsSsize_t(PyTuple_GET_ITEM(item, 0));
-    *len = width > 0 ? width : (PyTuple_GET_SIZE(item) > 1 ? PyLong_AsSsize_t(PyTuple_GET_ITEM(item, 1)) : -1);
-    if (PyErr_Occurred())
-        return -1;
-    if (*at < 0 || *len <= 0 || *at + *len > size) {
-        PyErr_Format(PyExc_ValueError, "span (%zd, %zd) outside a %zd-byte payload", *at, *len, size);
+    /* 0 when bytes at .. at + len lie within a payload of `size` bytes. */
+    if (at < 0 || len <= 0 || at > size - len) {
+        PyErr_Format(PyExc_ValueError, "span (%zd, %zd) outside a %zd-byte payload", at, len, size);
         return -1;
     }
     return 0;
+}
+
+static int
+read_span(PyObject *item, Py_ssize_t size, Py_ssize_t width, Py_ssize_t *at, Py_ssize_t *len)
+{
+    /* An (offset, length) tuple, or (offset, ...) of `width` bytes when width > 0, within the payload. */
+    if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) < (width > 0 ? 1 : 2)) {
+        PyErr_SetString(PyExc_TypeError, width > 0 ? "expected (offset, ...)" : "expected (offset, length)");
+        return -1;
+    }
+    *at = PyLong_AsSsize_t(PyTuple_GET_ITEM(item, 0));
+    *len = width > 0 ? width : PyLong_AsSsize_t(PyTuple_GET_ITEM(item, 1));
+    if (PyErr_Occurred())
+        return -1;
+    return check_span(*at, *len, size);
 }
 
 static int
@@ -109,7 +116,13 @@ joint_init(JointLayout *self, PyObject *args, PyObject *kwargs)
         PyErr_SetString(PyExc_TypeError, "the fallbacks must be callable");
         return -1;
     }
+    /* Unusable (decode and encode refuse) until every argument has passed, also on a second call. */
+    joint_clear(self);
     Py_ssize_t size = PyBytes_GET_SIZE(template);
+    if (size < 12) {
+        PyErr_SetString(PyExc_ValueError, "a payload with a header has at least 12 bytes");
+        return -1;
+    }
     if (PyTuple_GET_SIZE(runs) > MAX_RUNS || PyTuple_GET_SIZE(values) > MAX_VALUES) {
         PyErr_Format(PyExc_ValueError, "at most %d constant runs and %d values", MAX_RUNS, MAX_VALUES);
         return -1;
@@ -132,47 +145,26 @@ joint_init(JointLayout *self, PyObject *args, PyObject *kwargs)
         if (PyErr_Occurred())
             return -1;
     }
-    PyObject *span = Py_BuildValue("(n)", positions_at);
-    int bad = span == NULL || read_span(span, size, 8 * (ARM + 2), &self->positions_at, &len) < 0;
-    Py_XDECREF(span);
-    if (bad)
+    if (check_span(positions_at, 8 * (ARM + 2), size) < 0 ||
+        (velocities_at && check_span(velocities_at, 8 * (ARM + 2), size) < 0))
         return -1;
-    self->velocities_at = 0;
-    if (velocities_at) {
-        span = Py_BuildValue("(n)", velocities_at);
-        bad = span == NULL || read_span(span, size, 8 * (ARM + 2), &self->velocities_at, &len) < 0;
-        Py_XDECREF(span);
-        if (bad)
-            return -1;
-    }
-    if (size < 12) {
-        PyErr_SetString(PyExc_ValueError, "a payload with a header has at least 12 bytes");
-        return -1;
-    }
+    self->positions_at = positions_at;
+    self->velocities_at = velocities_at;
     self->size = size;
     self->finger_travel = finger_travel;
-    Py_INCREF(template);
-    Py_XSETREF(self->template, template);
-    Py_INCREF(value_type);
-    Py_XSETREF(self->value_type, (PyTypeObject *)value_type);
-    Py_INCREF(names);
-    Py_XSETREF(self->names, names);
-    Py_INCREF(decode_fallback);
-    Py_XSETREF(self->decode_fallback, decode_fallback);
-    Py_INCREF(encode_fallback);
-    Py_XSETREF(self->encode_fallback, encode_fallback);
+    self->template = Py_NewRef(template);
+    self->value_type = (PyTypeObject *)Py_NewRef(value_type);
+    self->names = Py_NewRef(names);
+    self->decode_fallback = Py_NewRef(decode_fallback);
+    self->encode_fallback = Py_NewRef(encode_fallback);
     return 0;
 }
 
 static PyObject *
-view_of(PyObject *payload, Py_ssize_t at)
+view_of(PyObject *payload, PyArray_Descr *descr, int ndim, npy_intp *dims, Py_ssize_t at)
 {
-    /* A read-only (6,) float64 view of the payload's bytes from `at`, as np.frombuffer makes. */
-    npy_intp dims[1] = {ARM};
-    PyArray_Descr *descr = PyArray_DescrFromType(NPY_FLOAT64);
-    if (descr == NULL)
-        return NULL;
-    PyObject *array = PyArray_NewFromDescr(&PyArray_Type, descr, 1, dims, NULL,
+    /* A read-only view of the payload's bytes from `at` (stealing descr), as np.frombuffer makes. */
+    PyObject *array = PyArray_NewFromDescr(&PyArray_Type, descr, ndim, dims, NULL,
                                            (void *)(PyBytes_AS_STRING(payload) + at), 0, NULL);
     if (array == NULL)
         return NULL;
@@ -182,6 +174,15 @@ view_of(PyObject *payload, Py_ssize_t at)
         return NULL;
     }
     return array;
+}
+
+static PyObject *
+arm_view(PyObject *payload, Py_ssize_t at)
+{
+    /* The (6,) float64 view of an arm vector. */
+    npy_intp dims[1] = {ARM};
+    PyArray_Descr *descr = PyArray_DescrFromType(NPY_FLOAT64);
+    return descr == NULL ? NULL : view_of(payload, descr, 1, dims, at);
 }
 
 static int
@@ -255,8 +256,8 @@ joint_decode(JointLayout *self, PyObject *payload)
     PyObject *value = new_value(self->value_type, &dict);
     if (value == NULL)
         return NULL;
-    if (set_new(dict, s_positions, view_of(payload, self->positions_at)) < 0 ||
-        (self->velocities_at && set_new(dict, s_velocities, view_of(payload, self->velocities_at)) < 0) ||
+    if (set_new(dict, s_positions, arm_view(payload, self->positions_at)) < 0 ||
+        (self->velocities_at && set_new(dict, s_velocities, arm_view(payload, self->velocities_at)) < 0) ||
         set_new(dict, s_gripper, PyFloat_FromDouble(gripper)) < 0 ||
         set_new(dict, s_stamp, PyFloat_FromDouble(stamp)) < 0 ||
         (self->names != Py_None && PyDict_SetItem(dict, s_names, self->names) < 0)) {
@@ -475,16 +476,10 @@ image_frame(ImageLayouts *self, PyObject *payload, PyObject *layout)
         return NULL;
     double stamp = (double)((int64_t)sec * NANOS + (int64_t)nanosec) / 1e9;
 
-    Py_INCREF(dtype); /* stolen by PyArray_NewFromDescr */
-    PyObject *pixels = PyArray_NewFromDescr(&PyArray_Type, (PyArray_Descr *)dtype, ndim, dims, NULL,
-                                            (void *)(bytes + offset), 0, NULL);
+    Py_INCREF(dtype); /* stolen by view_of */
+    PyObject *pixels = view_of(payload, (PyArray_Descr *)dtype, ndim, dims, offset);
     if (pixels == NULL)
         return NULL;
-    Py_INCREF(payload);
-    if (PyArray_SetBaseObject((PyArrayObject *)pixels, payload) < 0) {
-        Py_DECREF(pixels);
-        return NULL;
-    }
     PyObject *dict;
     PyObject *value = new_value(self->value_type, &dict);
     if (value == NULL) {

@@ -65,7 +65,7 @@ except ImportError:  # not built (setup.py: no C compiler at install); the Pytho
     _fastpath = None  # type: ignore[assignment]
 
 FASTPATH: bool = _fastpath is not None
-"""Whether the joint codecs' common case runs in C (``stack/bus/_fastpath.c``, built at install)."""
+"""Whether the joint and image codecs' common case runs in C (``stack/bus/_fastpath.c``, built at install)."""
 
 T = TypeVar("T")
 
