@@ -5,9 +5,11 @@ often the policy's own starting noise gets there: every step samples the untrain
 Gaussian (mean 0, ``NetworkConfig.log_std_init``), clipped to the action box, on the same
 held-out episodes from each start (``stack/ArmGrasp-v0``, the tiers paid once): from home (the
 paper) and from the start-state curriculum's near start (``start_near_probability`` 1).
+``--log-std`` compares other initial spreads on the same episodes (SB3's PPO starts at 0).
 
-    python bench/exploration.py            # table
-    python bench/exploration.py --json     # one JSON object
+    python bench/exploration.py                     # table
+    python bench/exploration.py --log-std -0.5 0    # ours and SB3's initial spread
+    python bench/exploration.py --json              # one JSON object
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ FIRST_EPISODE_SEED = 20_000_000
 """Episode seeds of this measurement, apart from the training and test seeds."""
 
 
-def explore(env: ArmGraspEnv, near: float, episodes: int, seed: int) -> dict[str, Any]:
+def explore(env: ArmGraspEnv, near: float, episodes: int, seed: int, log_std: float) -> dict[str, Any]:
     """Shares of ``episodes`` random episodes that enter each tier, and that grasp."""
-    std = math.exp(NetworkConfig().log_std_init)
+    std = math.exp(log_std)
     rng = np.random.default_rng(seed)
     closest, grasped, starts = [], 0, []
     for episode in range(episodes):
@@ -68,30 +70,47 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--episodes", type=int, default=100, help="episodes per start")
     parser.add_argument("--seed", type=int, default=0, help="seed of the action noise")
+    parser.add_argument(
+        "--log-std",
+        type=float,
+        nargs="+",
+        default=[NetworkConfig().log_std_init],
+        help="initial log standard deviations of the actions to compare (default: the network's, "
+        f"{NetworkConfig().log_std_init})",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args()
+    if not all(math.isfinite(v) for v in args.log_std):
+        parser.error(f"--log-std {args.log_std}: give finite numbers")
     env = ArmGraspEnv(EnvConfig(reward_mode="hierarchical_once"))
-    result: dict[str, Any] = {"episodes": args.episodes, "log_std": NetworkConfig().log_std_init}
+    by_log_std: dict[str, dict[str, Any]] = {}
     try:
-        for name, near in STARTS.items():
-            start = time.perf_counter()
-            result[name] = explore(env, near, args.episodes, args.seed)
-            result[name]["seconds"] = time.perf_counter() - start
+        for log_std in args.log_std:
+            rows = by_log_std.setdefault(str(log_std), {})
+            for name, near in STARTS.items():
+                start = time.perf_counter()
+                rows[name] = explore(env, near, args.episodes, args.seed, log_std)
+                rows[name]["seconds"] = time.perf_counter() - start
     finally:
         env.close()
+    first = str(args.log_std[0])
+    # The first spread's rows at the top level, as with one spread; every spread under by_log_std.
+    result: dict[str, Any] = {"episodes": args.episodes, "log_std": args.log_std[0], **by_log_std[first]}
+    result["by_log_std"] = by_log_std
     if args.json:
         print(json.dumps(result))
         return
     tiers = [f"within_{round(bound * 100)}cm" for bound, _ in reversed(TIERS)]
     header = " ".join(f"{t:>12s}" for t in tiers)
-    print(f"{'start':6s} {'start dis':>10s} {'closest':>8s} {header}  grasped")
-    for name in STARTS:
-        row = result[name]
-        shares = " ".join(f"{row[t]:12.2f}" for t in tiers)
-        print(
-            f"{name:6s} {row['start_dis_median_m']:9.3f}m {row['closest_dis_median_m']:7.3f}m {shares}"
-            f"  {row['grasped']:7.2f}"
-        )
+    print(f"{'log std':>7s} {'start':6s} {'start dis':>10s} {'closest':>8s} {header}  grasped")
+    for log_std, rows in by_log_std.items():
+        for name in STARTS:
+            row = rows[name]
+            shares = " ".join(f"{row[t]:12.2f}" for t in tiers)
+            print(
+                f"{float(log_std):7.2f} {name:6s} {row['start_dis_median_m']:9.3f}m "
+                f"{row['closest_dis_median_m']:7.3f}m {shares}  {row['grasped']:7.2f}"
+            )
 
 
 if __name__ == "__main__":
