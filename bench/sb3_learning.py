@@ -48,9 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from stack.policy.config import TrainConfig
 from stack.policy.evaluate import EvalConfig, evaluate
-from stack.policy.report import PAPER_TABLE, PAPER_TRIALS, markdown_table
+from stack.policy.report import PAPER_TABLE, PAPER_TRIALS, RunResult, markdown_table, summarize_modes
 from stack.policy.rewards import REWARDS
-from stack.policy.stats import t_interval, wilson_interval
 from stack.policy.train import make_env_factory
 
 PAPER_STEPS = 50 * 4000
@@ -63,6 +62,8 @@ OURS = (
 """This trainer's float32 reports on the same test: the paper's preset, ``minibatch``, the curriculum."""
 TRAINING = "training.json"
 MODEL = "model.zip"
+ROW = "sb3"
+"""Name of SB3's row in the grasp test."""
 
 
 def train_seed(
@@ -162,8 +163,8 @@ def test_seed(
         out=None,
         progress=progress,
     )
-    report = evaluate(config, baselines={"sb3": lambda env, seed: controller})
-    return {str(n): report.summary("sb3", n).to_json() for n in trials}
+    report = evaluate(config, baselines={ROW: lambda env, seed: controller})
+    return {str(n): report.summary(ROW, n).to_json() for n in trials}
 
 
 def ours_runs(summary_path: Path) -> tuple[dict[str, Any], list[list[dict[str, float]]]]:
@@ -219,25 +220,14 @@ def curves_figure(
     return path
 
 
-def summarize(results: Sequence[dict[str, Any]], trials: Sequence[int]) -> dict[str, Any]:
-    """Mean successes over seeds; the rate at the most trials: t over seeds, pooled Wilson."""
-    most = str(max(trials))
-    rates = [r["test"][most]["success_rate"] for r in results]
-    successes = sum(r["test"][most]["successes"] for r in results)
-    summary: dict[str, Any] = {
-        "seeds": [r["seed"] for r in results],
-        "mean_successes": {
-            str(n): statistics.mean(r["test"][str(n)]["successes"] for r in results) for n in trials
-        },
-        "rate_pooled_wilson95": [
-            successes / (len(results) * max(trials)),
-            *wilson_interval(successes, len(results) * max(trials)),
-        ],
-    }
-    if len(results) >= 2:
-        mean, low, high = t_interval(rates)
-        summary["rate_mean_t95"] = [mean, max(0.0, low), min(1.0, high)]
-    return summary
+def summarize(results: Sequence[dict[str, Any]], reward_mode: str, trials: Sequence[int]) -> dict[str, Any]:
+    """The seeds' summary as the experiment reports write it (``ModeSummary.to_json``): successes per
+    seed, their mean, the rate at the most trials with its t interval over seeds and pooled Wilson."""
+    runs = [
+        RunResult(reward_mode, r["seed"], Path(r["run_dir"]), [], {"row": ROW, "table": {ROW: r["test"]}})
+        for r in results
+    ]
+    return summarize_modes(runs, trials)[reward_mode].to_json()
 
 
 def write_report(
@@ -323,25 +313,19 @@ def _beside_table(result: dict[str, Any], ours: Sequence[dict[str, Any]]) -> str
         "pooled [Wilson]",
     ]
 
-    def row(label: str, summary: Mapping[str, Any], per_seed: Sequence[int]) -> list[str]:
-        t = summary.get("rate_mean_t95")
+    def row(label: str, summary: Mapping[str, Any]) -> list[str]:
+        t = summary["rate_mean_t95"]
         w = summary["rate_pooled_wilson95"]
         return [
             label,
             *(f"{summary['mean_successes'][str(n)]:.1f}/{n}" for n in trials),
-            ", ".join(map(str, per_seed)),
+            ", ".join(map(str, summary["successes"][most])),
             "-" if t is None else f"{t[0]:.2f} [{t[1]:.2f}, {t[2]:.2f}]",
             f"{w[0]:.2f} [{w[1]:.2f}, {w[2]:.2f}]",
         ]
 
     seeds = len(result["runs"])
-    rows = [
-        row(
-            f"SB3 PPO CnnPolicy ({seeds} seeds)",
-            result["summary"],
-            [r["test"][most]["successes"] for r in result["runs"]],
-        )
-    ]
+    rows = [row(f"SB3 PPO CnnPolicy ({seeds} seeds)", result["summary"])]
     for experiment in ours:
         if experiment["trials"] != trials or experiment["eval_seed"] != result["test_seed"]:
             continue  # another test: not comparable episode for episode
@@ -350,12 +334,11 @@ def _beside_table(result: dict[str, Any], ours: Sequence[dict[str, Any]]) -> str
         for mode, summary in experiment["modes"].items():
             if mode != result["reward_mode"]:
                 continue
-            per_seed = summary["successes"][most]
             formats = {r["update_dtype"] for r in experiment["runs"] if r["reward_mode"] == mode}
             label = f"this trainer, `{settings['preset']}` preset"
             label += f", curriculum {curriculum} epochs" if curriculum else ""
-            label += f", {mode}, {'/'.join(sorted(formats))} updates ({len(per_seed)} seeds)"
-            rows.append(row(label, summary, per_seed))
+            label += f", {mode}, {'/'.join(sorted(formats))} updates ({len(summary['seeds'])} seeds)"
+            rows.append(row(label, summary))
     for label, successes in PAPER_TABLE.items():
         cells = dict(zip((str(n) for n in PAPER_TRIALS), successes, strict=True))
         rows.append(
@@ -510,7 +493,7 @@ def main() -> int:
         "test_seed": args.test_seed,
         "machine": f"{_cpu_name()}, {os.cpu_count()} cores, {args.threads} torch threads",
         "runs": runs,
-        "summary": summarize(runs, args.trials),
+        "summary": summarize(runs, args.reward_mode, args.trials),
     }
     if args.report_dir is not None:
         figure = curves_figure(
