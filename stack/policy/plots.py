@@ -22,12 +22,12 @@ def plot_reward_curve(rows: Sequence[Mapping[str, object]], path: Path, title: s
     Returns:
         ``path``.
     """
-    epochs = [int(_num(row["epoch"])) for row in rows]
-    mean = [_num(row["return_mean"]) for row in rows]
-    std = [_num(row["return_std"]) for row in rows]
+    epochs = [int(log_number(row["epoch"])) for row in rows]
+    mean = [log_number(row["return_mean"]) for row in rows]
+    std = [log_number(row["return_std"]) for row in rows]
     low = [m - s for m, s in zip(mean, std, strict=True)]
     high = [m + s for m, s in zip(mean, std, strict=True)]
-    success = [_num(row["success_rate"]) for row in rows]
+    success = [log_number(row["success_rate"]) for row in rows]
 
     figure = Figure(figsize=(7.0, 4.0), dpi=120)
     FigureCanvasAgg(figure)
@@ -52,8 +52,8 @@ def plot_reward_curve(rows: Sequence[Mapping[str, object]], path: Path, title: s
     return path
 
 
-def _num(value: object) -> float:
-    """A log cell as float; empty or missing cells become NaN (a gap in the curve)."""
+def log_number(value: object) -> float:
+    """A log cell (``progress.csv``, a JSON log) as float; empty or missing cells become NaN."""
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):

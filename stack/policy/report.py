@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 from PIL import Image
 
+from stack.policy.plots import log_number
 from stack.policy.stats import CONFIDENCE, t_interval, wilson_interval
 
 PAPER_TRIALS: tuple[int, ...] = (10, 30, 50)
@@ -279,7 +279,7 @@ def _over_seeds(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Epochs and the nan-aware mean and std over the runs of column ``key``."""
     length = min(len(r.rows) for r in group)
-    values = np.array([[_num(row[key]) for row in r.rows[:length]] for r in group], dtype=np.float64)
+    values = np.array([[log_number(row[key]) for row in r.rows[:length]] for r in group], dtype=np.float64)
     epochs = np.arange(1, length + 1, dtype=np.float64)
     finite = np.isfinite(values)
     count = finite.sum(axis=0)
@@ -288,13 +288,6 @@ def _over_seeds(
     sq = np.where(finite, (values - mean) ** 2, 0.0).sum(axis=0)
     std = np.sqrt(np.divide(sq, count, out=np.zeros(length), where=count > 0))
     return epochs, mean, std
-
-
-def _num(value: Any) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 def _rate(low_high: Sequence[float]) -> str:
@@ -468,7 +461,7 @@ def _run_table(runs: Sequence[RunResult], trials: Sequence[int]) -> str:
         cell = r.cell(most)
         last = r.rows[-1] if r.rows else {}
         steps = cell["mean_steps_success"]
-        minutes = _num(last.get("time_s")) / 60.0
+        minutes = log_number(last.get("time_s")) / 60.0
         rows.append(
             [
                 r.reward_mode,
@@ -476,7 +469,7 @@ def _run_table(runs: Sequence[RunResult], trials: Sequence[int]) -> str:
                 *(f"{r.successes(n)}/{n}" for n in trials),
                 _rate(cell["wilson_95"]),
                 "-" if steps is None else f"{steps:.1f}",
-                f"{_num(last.get('return_mean')):.2f}, {_num(last.get('success_rate')):.2f}",
+                f"{log_number(last.get('return_mean')):.2f}, {log_number(last.get('success_rate')):.2f}",
                 f"{minutes:.1f} min",
             ]
         )
