@@ -9,14 +9,18 @@ and 50 trials, the policy's mean action): the test every report under ``docs/res
 
 Each seed's model is kept (``<out-dir>/seed<S>/model.zip`` and ``training.json``); a seed found
 there is tested again without training, so an interrupted sweep goes on where it stopped (a seed cut
-off in training starts again: SB3 keeps no state to resume from mid-run). The table sets SB3 beside
-this trainer's reports on the same test and reward (``--ours``: experiments' ``summary.json``), and
-``--report-dir`` writes it as a markdown report with the training curves (this trainer's from the
-first report's runs, where their ``progress.csv`` files are at hand).
+off in training starts again: SB3 keeps no state to resume from mid-run); ``--extend`` takes the
+seeds of an earlier report as they are, so that seeds can be added to it where its models are gone.
+The table sets SB3 beside this trainer's reports on the same test and reward (``--ours``:
+experiments' ``summary.json``), and ``--report-dir`` writes it as a markdown report with the
+training curves (this trainer's from the first report's runs, where their ``progress.csv`` files
+are at hand; the summary keeps them, so a report extended later draws them too).
 
     python bench/sb3_learning.py --seeds 0 1 2                       # table
     python bench/sb3_learning.py --seeds 0 1 2 --json                # one JSON object
     python bench/sb3_learning.py --seeds 0 1 2 --report-dir docs/results/sb3
+    python bench/sb3_learning.py --seeds 0 1 2 --extend docs/results/sb3/summary.json \\
+        --report-dir docs/results/sb3                                # add seed 2 to the report
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from stack.policy.config import TrainConfig
 from stack.policy.evaluate import EvalConfig, evaluate
+from stack.policy.plots import log_number
 from stack.policy.report import PAPER_TABLE, PAPER_TRIALS, RunResult, markdown_table, summarize_modes
 from stack.policy.rewards import REWARDS
 from stack.policy.train import make_env_factory
@@ -167,16 +172,47 @@ def test_seed(
     return {str(n): report.summary(ROW, n).to_json() for n in trials}
 
 
-def ours_runs(summary_path: Path) -> tuple[dict[str, Any], list[list[dict[str, float]]]]:
-    """This trainer's experiment summary, and its runs' per-epoch rows where their folders exist."""
-    summary = json.loads(summary_path.read_text())
+def earlier_report(summary_path: Path, settings: Mapping[str, Any]) -> dict[str, Any]:
+    """An earlier report (its ``summary.json``) made with ``settings``; each of its runs records the
+    command that made it (``command``).
+
+    Raises:
+        ValueError: the file is missing or not such a report, or one of its settings differs (named).
+    """
+    try:
+        report = json.loads(summary_path.read_text())
+        runs = report["runs"]
+        if not all("rollouts" in run["training"] and "test" in run and "seed" in run for run in runs):
+            raise KeyError("a run without its seed, training log or test")
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(
+            f"--extend {summary_path}: not a summary.json written by this script's --report-dir ({error!r})"
+        ) from None
+    differ = [
+        f"{key} {report.get(key)!r} there, {value!r} here"
+        for key, value in settings.items()
+        if report.get(key) != value
+    ]
+    if differ:
+        raise ValueError(
+            f"--extend {summary_path}: its seeds ran with other settings ({'; '.join(differ)}); give "
+            "the same options, or leave --extend out and train every seed"
+        )
+    for run in runs:
+        run.setdefault("command", report.get("command"))
+    return report
+
+
+def run_curves(summary: Mapping[str, Any]) -> list[list[dict[str, float]]]:
+    """Epoch and training grasp rate per epoch of each of an experiment's runs whose log is at hand."""
     curves = []
     for run in summary["runs"]:
         log = Path(run["run_dir"]) / "progress.csv"
         if log.is_file():
             with log.open(newline="") as f:
-                curves.append([{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)])
-    return summary, curves
+                rows = csv.DictReader(f)
+                curves.append([{k: log_number(row[k]) for k in ("epoch", "success_rate")} for row in rows])
+    return curves
 
 
 def curves_figure(
@@ -193,7 +229,7 @@ def curves_figure(
         rows = log["rollouts"]
         axes.plot(
             [r["steps"] for r in rows],
-            [_num(r["success_rate"]) for r in rows],
+            [log_number(r["success_rate"]) for r in rows],
             color="tab:orange",
             alpha=0.9,
             label="SB3 PPO CnnPolicy" if i == 0 else None,
@@ -244,6 +280,15 @@ def write_report(
         "",
         f"    {result['command']}",
         "",
+    ]
+    earlier: dict[str, list[str]] = {}
+    for r in result["runs"]:
+        if r.get("command"):
+            earlier.setdefault(r["command"], []).append(str(r["seed"]))
+    for command, seeds in earlier.items():
+        which = f"Seeds {', '.join(seeds)} are" if len(seeds) > 1 else f"Seed {seeds[0]} is"
+        lines += [f"{which} taken as trained and tested by an earlier run of", "", f"    {command}", ""]
+    lines += [
         f"Stable-Baselines3 {result['sb3_version']}'s PPO, `CnnPolicy` and every default (2048 steps per "
         "env and rollout, 10 epochs of minibatches of 64, learning rate 3e-4, one NatureCNN shared by "
         "actor and critic), trained on training's env (`stack/ArmGrasp-v0`, reward "
@@ -262,7 +307,7 @@ def write_report(
     rows = []
     for r in result["runs"]:
         cell = r["test"][most]
-        last = _num(r["training"]["rollouts"][-1]["success_rate"])
+        last = log_number(r["training"]["rollouts"][-1]["success_rate"])
         steps = cell["mean_steps_success"]
         rows.append(
             [
@@ -364,13 +409,6 @@ def _finite(data: Any) -> Any:
     return data
 
 
-def _num(value: Any) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
-
-
 def _rounded(steps: int, num_envs: int) -> int:
     """The env steps SB3 takes for ``steps``: whole rollouts of 2048 steps per env."""
     rollout = 2048 * num_envs
@@ -422,13 +460,21 @@ def main() -> int:
     )
     parser.add_argument("--report-dir", type=Path, help="write README.md, summary.json and the curves here")
     parser.add_argument(
+        "--extend",
+        type=Path,
+        metavar="SUMMARY",
+        help="an earlier report's summary.json: its seeds are taken from it as they are (their models "
+        "need not be at hand), the others trained and tested; it must have the same settings, SB3 "
+        "version and machine",
+    )
+    parser.add_argument(
         "--ours",
         type=Path,
         nargs="*",
         default=list(OURS),
         help="this trainer's experiment summaries (summary.json) to set beside SB3; the first one's "
-        "runs' logs, where they exist, give the curves (default: the float32 reports of the paper "
-        "preset, minibatch and the curriculum)",
+        "runs' logs, where they exist (else the --extend report's copy), give the curves (default: "
+        "the float32 reports of the paper preset, minibatch and the curriculum)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
@@ -445,18 +491,43 @@ def main() -> int:
     if args.steps < 1 or args.num_envs < 1 or args.threads < 1 or min(args.trials) < 1:
         parser.error("--steps, --num-envs, --threads and --trials must be >= 1")
     ours: list[dict[str, Any]] = []
-    ours_curves: list[list[dict[str, float]]] = []
     for path in args.ours:
         if not path.is_file():
             parser.error(f"--ours {path}: no such file (an experiment's summary.json)")
-        summary, curves = ours_runs(path)
-        ours.append(summary)
-        ours_curves = ours_curves or curves
+        ours.append(json.loads(path.read_text()))
+    curves_of = str(args.ours[0]) if args.ours else None
+    ours_curves = run_curves(ours[0]) if ours else []
+
+    settings = {
+        "sb3_version": _sb3_version(),
+        "reward_mode": args.reward_mode,
+        "steps": args.steps,
+        "num_envs": args.num_envs,
+        "trials": args.trials,
+        "test_seed": args.test_seed,
+        "machine": f"{_cpu_name()}, {os.cpu_count()} cores, {args.threads} torch threads",
+    }
+    earlier: dict[int, dict[str, Any]] = {}
+    if args.extend is not None:
+        try:
+            report = earlier_report(args.extend, settings)
+        except ValueError as error:
+            parser.error(str(error))
+        earlier = {int(run["seed"]): run for run in report["runs"]}
+        if not ours_curves and report.get("ours_curves_of") == curves_of:
+            ours_curves = [
+                [{k: log_number(v) for k, v in row.items()} for row in rows]
+                for rows in report.get("ours_curves", [])
+            ]
 
     log = sys.stderr if args.json else sys.stdout
     progress = not args.no_progress
     runs = []
     for seed in args.seeds:
+        if seed in earlier:
+            runs.append(earlier[seed])
+            print(f"seed {seed}: from {args.extend}", file=log)
+            continue
         run_dir = args.out_dir / f"seed{seed}"
         if (run_dir / TRAINING).is_file() and (run_dir / MODEL).is_file():
             training = json.loads((run_dir / TRAINING).read_text())
@@ -485,15 +556,11 @@ def main() -> int:
 
     result: dict[str, Any] = {
         "command": "python bench/sb3_learning.py " + shlex.join(sys.argv[1:]),
-        "sb3_version": _sb3_version(),
-        "reward_mode": args.reward_mode,
-        "steps": args.steps,
-        "num_envs": args.num_envs,
-        "trials": args.trials,
-        "test_seed": args.test_seed,
-        "machine": f"{_cpu_name()}, {os.cpu_count()} cores, {args.threads} torch threads",
+        **settings,
         "runs": runs,
         "summary": summarize(runs, args.reward_mode, args.trials),
+        "ours_curves_of": curves_of,
+        "ours_curves": ours_curves,
     }
     if args.report_dir is not None:
         figure = curves_figure(
