@@ -69,6 +69,8 @@ TRAINING = "training.json"
 MODEL = "model.zip"
 ROW = "sb3"
 """Name of SB3's row in the grasp test."""
+CURVE_COLUMNS = ("epoch", "success_rate")
+"""The columns of this trainer's logs that the figure draws (and the summary keeps)."""
 
 
 def train_seed(
@@ -211,7 +213,7 @@ def run_curves(summary: Mapping[str, Any]) -> list[list[dict[str, float]]]:
         if log.is_file():
             with log.open(newline="") as f:
                 rows = csv.DictReader(f)
-                curves.append([{k: log_number(row[k]) for k in ("epoch", "success_rate")} for row in rows])
+                curves.append([{k: log_number(row.get(k)) for k in CURVE_COLUMNS} for row in rows])
     return curves
 
 
