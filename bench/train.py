@@ -13,9 +13,9 @@ steps before the KL stop plus 80 value steps); SB3's defaults run each image 10 
 larger network. The ratio therefore depends on how the env's own step time compares with these.
 
 Before that, it times one full-batch gradient step (forward, backward, Adam) of the critic on 4000
-images for three CNN sizes in float32 and bf16, the measurement behind ``NetworkConfig``'s default
-channels, and
-projects the paper's whole schedule (50 epochs of 4000 steps) from the measured epochs.
+images for three CNN sizes in float32 (and in bf16 where the CPU has it natively), the measurement
+behind ``NetworkConfig``'s default channels, and projects the paper's whole schedule (50 epochs of
+4000 steps) from the measured epochs. ``--channels`` runs ours with other conv channels.
 
 With ``--steps 200000`` both trainers run the paper's whole schedule (50 epochs of 4000 steps),
 which is what the 2x goal is about; ``--no-variants`` then leaves out the float32 and ``minibatch``
@@ -119,14 +119,22 @@ def run_ours(
     preset: str,
     precision: Precision = "auto",
     progress: bool = False,
+    channels: tuple[int, int, int] | None = None,
 ) -> dict[str, Any]:
-    """Our trainer with ``preset`` in ``precision``, ``steps`` env steps (whole epochs of 4000)."""
+    """Our trainer with ``preset`` in ``precision``, ``steps`` env steps (whole epochs of 4000).
+
+    ``channels``: the networks' conv channels in place of the preset's (None: the preset's).
+    """
     epochs = max(1, steps // PAPER_STEPS)
     with tempfile.TemporaryDirectory() as out:
         preset_config = get_preset(preset)
+        net = preset_config.net
+        if channels is not None:
+            net = dataclasses.replace(net, channels=channels)
         config = dataclasses.replace(
             preset_config,
             ppo=dataclasses.replace(preset_config.ppo, precision=precision),
+            net=net,
             env_id=env_id,
             reward_mode=reward_mode,
             seed=seed,
@@ -198,8 +206,18 @@ def main() -> int:
         help="run only ours (paper preset, default precision) and SB3: leave out the float32 and "
         "minibatch runs (for long --steps)",
     )
+    parser.add_argument(
+        "--channels",
+        type=int,
+        nargs=3,
+        default=None,
+        metavar="C",
+        help="conv channels of our networks in every run of ours (default: NetworkConfig's, "
+        f"{' '.join(map(str, NetworkConfig().channels))}); the full-batch step is also timed at this size",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
+    channels = None if args.channels is None else tuple(args.channels)
 
     try:  # before anything runs: ours alone may take a quarter of an hour
         import stable_baselines3  # noqa: F401
@@ -225,8 +243,13 @@ def main() -> int:
 
     log = sys.stderr if args.json else sys.stdout
     step_times = {}
-    precisions: tuple[Precision, ...] = ("float32", "bfloat16")
-    for name, cfg in SIZES.items():
+    auto = "bfloat16" if update_dtype("auto") == torch.bfloat16 else "float32"
+    # Without native bf16, oneDNN emulates it some 10 times slower, and training updates in float32.
+    precisions: tuple[Precision, ...] = ("float32", "bfloat16") if auto == "bfloat16" else ("float32",)
+    if auto == "float32":
+        print("full-batch steps in bf16: not timed (this CPU has no native bf16)", file=log)
+    sizes = SIZES if channels is None else {**SIZES, "ours": NetworkConfig(channels=channels)}
+    for name, cfg in sizes.items():
         for precision in precisions:
             key = name if precision == "float32" else f"{name}_bf16"
             step_times[key] = time_full_batch_step(cfg, PAPER_STEPS, args.repeats, precision)
@@ -235,19 +258,18 @@ def main() -> int:
                 f"{step_times[key]:.3f} s",
                 file=log,
             )
-    auto = "bfloat16" if update_dtype("auto") == torch.bfloat16 else "float32"
     progress = sys.stderr.isatty()  # a bar for ours' epochs where someone watches
     common = (env_id, make_env, args.reward_mode, args.steps, args.seed, args.threads, args.num_envs)
-    ours = run_ours(*common, "paper", progress=progress)
+    ours = run_ours(*common, "paper", progress=progress, channels=channels)
     print(f"ours (paper, {auto}): {ours['steps_per_s']:.1f} steps/s", file=log)
     ours32: dict[str, Any] | None = None
     minibatch: dict[str, Any] | None = None
     if not args.no_variants:
         ours32 = ours
         if auto != "float32":
-            ours32 = run_ours(*common, "paper", "float32", progress=progress)
+            ours32 = run_ours(*common, "paper", "float32", progress=progress, channels=channels)
             print(f"ours (paper, float32): {ours32['steps_per_s']:.1f} steps/s", file=log)
-        minibatch = run_ours(*common, "minibatch", progress=progress)
+        minibatch = run_ours(*common, "minibatch", progress=progress, channels=channels)
         print(f"ours (minibatch): {minibatch['steps_per_s']:.1f} steps/s", file=log)
     sb3 = run_sb3(make_env, args.steps, args.seed, args.threads, args.num_envs)
     print(f"sb3:  {sb3['steps_per_s']:.1f} steps/s", file=log)
@@ -266,6 +288,7 @@ def main() -> int:
         "sb3_steps_per_s": sb3["steps_per_s"],
         "ratio_ours_over_sb3": ours["steps_per_s"] / sb3["steps_per_s"],
         "update_precision": auto,
+        "ours_channels": list(sizes["ours"].channels),
         "ours_s_per_gradient_step": ours["s_per_gradient_step"],
         "ours_rollout_s_per_epoch": ours["rollout_s_per_epoch"],
         "ours_update_s_per_epoch": ours["update_s_per_epoch"],

@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -6,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from stack.policy.checkpoint import load_checkpoint, load_policy
+from stack.policy.config import NetworkConfig
 from stack.policy.exceptions import PolicyError
 from stack.policy.experiment import ExperimentConfig, RunSpec, main, plan_runs
 from stack.policy.train import parse_args
@@ -96,6 +98,11 @@ def test_train_command_is_the_trainers_cli_for_the_run(tmp_path):
         )
         assert train.preset == "paper" and train.ppo.train_pi_iters == 80
         assert train.curriculum_epochs == 2
+        assert train.net.channels == NetworkConfig().channels  # the preset's, not given
+    smaller = dataclasses.replace(config, channels=(4, 8, 8))
+    assert parse_args(spec.train_command(smaller, False)[3:]).net.channels == (4, 8, 8)
+    assert smaller.settings()["channels"] == [4, 8, 8]
+    assert config.settings()["channels"] == list(NetworkConfig().channels)
 
 
 def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path):
@@ -180,6 +187,7 @@ def test_a_failed_run_names_its_log_and_stops_before_the_report(tmp_path, point_
         ({"jobs": 0}, "jobs"),
         ({"epochs": 0}, "epochs"),
         ({"curriculum_epochs": -1}, "curriculum_epochs"),
+        ({"channels": (4, 0, 8)}, "channels"),
     ],
 )
 def test_invalid_experiments_are_refused(options, message):

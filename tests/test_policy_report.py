@@ -13,6 +13,7 @@ from stack.policy.report import (
     RunResult,
     eval_table,
     markdown_table,
+    run_curve,
     summarize_modes,
     write_gif,
     write_report,
@@ -141,6 +142,22 @@ def test_report_puts_the_table_beside_the_papers_and_states_the_findings(tmp_pat
     assert summary["modes"]["sparse"]["successes"]["50"] == [20, 22, 25]
     assert summary["best"]["seed"] == 2 and "episodes" not in summary["confirmation"]
     assert summary["paper"]["paper: improved PPO"] == {"10": 9, "30": 26, "50": 47}
+    sparse = summary["runs"][3]
+    assert sparse["reward_mode"] == "sparse" and sparse["curve"] == {
+        "return_mean": [1.0, 2.0, 3.0, 4.0, 5.0],
+        "success_rate": [0.2, 0.4, 0.6, 0.8, 1.0],
+    }
+
+
+def test_run_curve_keeps_the_drawn_columns_with_empty_cells_as_null():
+    """As progress.csv gives them: strings, an empty cell where no episode ended in the epoch."""
+    rows = [
+        {"epoch": "1", "return_mean": "", "success_rate": ""},
+        {"return_mean": "-0.4", "success_rate": "0.5"},
+    ]
+    curve = run_curve(rows)
+    assert curve == {"return_mean": [None, -0.4], "success_rate": [None, 0.5]}
+    assert json.loads(json.dumps(curve, allow_nan=False)) == curve
 
 
 @pytest.mark.parametrize(

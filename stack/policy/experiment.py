@@ -71,6 +71,9 @@ class ExperimentConfig:
     """Gymnasium id of the task; None keeps the preset's (``stack/ArmGrasp-v0``)."""
     obs_mode: ObsMode | None = None
     """Observation mode; None keeps the preset's."""
+    channels: tuple[int, int, int] | None = None
+    """Output channels of the networks' three conv layers; None keeps the preset's
+    (``NetworkConfig.channels``)."""
     out_dir: Path = Path("runs/experiment")
     """Folder of the runs, one sub-folder per (mode, seed)."""
     report_dir: Path = Path("docs/results")
@@ -108,6 +111,8 @@ class ExperimentConfig:
             problems.append(
                 f"confirm_seed = eval_seed = {self.eval_seed} (the second test needs other episodes)"
             )
+        if self.channels is not None and (len(self.channels) != 3 or min(self.channels) < 1):
+            problems.append(f"channels = {self.channels!r} (three, each >= 1)")
         for name in ("epochs", "steps_per_epoch", "num_envs", "torch_threads"):
             value = getattr(self, name)
             if value is not None and value < 1:
@@ -142,6 +147,7 @@ class ExperimentConfig:
             "curriculum_epochs": preset.curriculum_epochs
             if self.curriculum_epochs is None
             else self.curriculum_epochs,
+            "channels": list(self.channels or preset.net.channels),
         }
 
 
@@ -187,6 +193,8 @@ class RunSpec:
         for flag, value in options.items():
             if value is not None:
                 command += [flag, str(value)]
+        if config.channels is not None:
+            command += ["--net.channels", *map(str, config.channels)]
         return [*command, "--resume"] if resume else command
 
 

@@ -5,7 +5,8 @@
 - :func:`write_gif`: an episode's frames as an animated GIF.
 - :func:`reward_curves_figure`: per-epoch return and success rate, mean and spread over seeds per
   reward mode (the paper's Figure 2), PNG.
-- :func:`write_report`: the experiment's ``README.md``, figures and ``summary.json``.
+- :func:`write_report`: the experiment's ``README.md``, figures and ``summary.json`` (with each run's
+  curves, :func:`run_curve`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ MAX_GIF_FRAMES = 300
 REPORT = "README.md"
 CURVES = "reward_curves.png"
 SUMMARY = "summary.json"
+CURVE_COLUMNS = ("return_mean", "success_rate")
+"""The per-epoch log columns that the curves draw; ``summary.json`` keeps them for each run (``curve``),
+so that the figures can be drawn again once the run folders are gone."""
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -294,6 +298,12 @@ def _rate(low_high: Sequence[float]) -> str:
     return f"[{low_high[0]:.2f}, {low_high[1]:.2f}]"
 
 
+def _channels(settings: Mapping[str, Any]) -> str:
+    """The networks' conv channels as a clause, where the settings record them."""
+    channels = settings.get("channels")
+    return f"; networks' conv channels {', '.join(map(str, channels))}" if channels else ""
+
+
 def _curriculum(settings: dict[str, Any]) -> str:
     """The sentence on the start-state curriculum, or nothing for runs without one."""
     epochs = settings.get("curriculum_epochs") or 0
@@ -346,7 +356,8 @@ def write_report(results: ExperimentResults, report_dir: Path) -> Path:
         "",
         f"Runs: reward modes {', '.join(modes)}; seeds {seeds} each; preset `{settings['preset']}`, "
         f"{settings['epochs']} epochs x {settings['steps_per_epoch']} env steps; env `{settings['env_id']}`, "
-        f"observation `{settings['obs_mode']}`. A success is the env's `is_success` at the episode's end "
+        f"observation `{settings['obs_mode']}`{_channels(settings)}. A success is the env's `is_success` at "
+        "the episode's end "
         "(for `stack/ArmGrasp-v0`: the object lifted and held, a stricter test than the paper's reach). "
         "The policy acts deterministically (the Gaussian's mean). Every run is tested on the same held-out "
         f"episodes (test seed {results.eval_seed}); the {columns} trial columns are the first episodes of "
@@ -400,6 +411,7 @@ def write_report(results: ExperimentResults, report_dir: Path) -> Path:
                 "epochs": len(r.rows),
                 "update_dtype": r.update_dtype,
                 "table": r.evaluation["table"][r.reward_mode_key],
+                "curve": run_curve(r.rows),
             }
             for r in results.runs
         ],
@@ -416,6 +428,15 @@ def write_report(results: ExperimentResults, report_dir: Path) -> Path:
     }
     (report_dir / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
     return path
+
+
+def run_curve(rows: Sequence[Mapping[str, Any]]) -> dict[str, list[float | None]]:
+    """``CURVE_COLUMNS`` of a run's per-epoch rows, one list per column (None where a cell is empty)."""
+    curve: dict[str, list[float | None]] = {}
+    for key in CURVE_COLUMNS:
+        values = (log_number(row.get(key)) for row in rows)
+        curve[key] = [v if np.isfinite(v) else None for v in values]
+    return curve
 
 
 def _strip_episodes(data: Mapping[str, Any]) -> dict[str, Any]:
