@@ -11,6 +11,8 @@ Each seed's model is kept (``<out-dir>/seed<S>/model.zip`` and ``training.json``
 there is tested again without training, so an interrupted sweep goes on where it stopped (a seed cut
 off in training starts again: SB3 keeps no state to resume from mid-run); ``--extend`` takes the
 seeds of an earlier report as they are, so that seeds can be added to it where its models are gone.
+Each seed keeps the command that trained it (in its training log) and the one that tested it; the
+report names both wherever they are not its own command.
 The table sets SB3 beside this trainer's reports on the same test and reward (``--ours``:
 experiments' ``summary.json``), and ``--report-dir`` writes it as a markdown report with the
 training curves (this trainer's from the first report's runs, where their ``progress.csv`` files
@@ -50,7 +52,7 @@ from tqdm import tqdm
 # Runnable as `python bench/sb3_learning.py` from a checkout, installed or not.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stack.policy.config import TrainConfig
+from stack.policy.config import NetworkConfig, TrainConfig
 from stack.policy.evaluate import EvalConfig, evaluate
 from stack.policy.plots import log_number
 from stack.policy.report import PAPER_TABLE, PAPER_TRIALS, RunResult, markdown_table, summarize_modes
@@ -74,12 +76,19 @@ CURVE_COLUMNS = ("epoch", "success_rate")
 
 
 def train_seed(
-    seed: int, run_dir: Path, reward_mode: str, steps: int, num_envs: int, threads: int, progress: bool
+    seed: int,
+    run_dir: Path,
+    reward_mode: str,
+    steps: int,
+    num_envs: int,
+    threads: int,
+    progress: bool,
+    command: str,
 ) -> dict[str, Any]:
     """Train SB3's PPO for ``steps`` env steps (whole rollouts of 2048 per env); save model and log.
 
-    Returns the log: wall time, steps/s, and per rollout the env steps so far and the grasp rate and
-    mean return of the episodes that ended in it.
+    Returns the log: the ``command`` that trained it, wall time, steps/s, and per rollout the env
+    steps so far and the grasp rate and mean return of the episodes that ended in it.
     """
     from stable_baselines3 import PPO as SB3PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -144,6 +153,7 @@ def train_seed(
         "steps_per_s": model.num_timesteps / wall,
         "rollouts": curve.rows,
         "sb3_version": _sb3_version(),
+        "command": command,
     }
     _write_json(run_dir / TRAINING, log)  # last: its presence marks the seed as trained
     return log
@@ -176,7 +186,8 @@ def test_seed(
 
 def earlier_report(summary_path: Path, settings: Mapping[str, Any]) -> dict[str, Any]:
     """An earlier report (its ``summary.json``) made with ``settings``; each of its runs records the
-    command that made it (``command``).
+    command that tested it (``tested_by``) and its training log the one that trained it (``command``,
+    None where the log does not say).
 
     Raises:
         ValueError: the file is missing or not such a report, or one of its settings differs (named).
@@ -201,16 +212,22 @@ def earlier_report(summary_path: Path, settings: Mapping[str, Any]) -> dict[str,
             "the same options, or leave --extend out and train every seed"
         )
     for run in runs:
-        run.setdefault("command", report.get("command"))
+        # Runs of reports written before ``tested_by`` name the command in ``command``.
+        run.setdefault("tested_by", run.pop("command", None) or report.get("command"))
+        run["training"].setdefault("command", None)
     return report
 
 
 def run_curves(summary: Mapping[str, Any]) -> list[list[dict[str, float]]]:
-    """Epoch and training grasp rate per epoch of each of an experiment's runs whose log is at hand."""
+    """Epoch and training grasp rate per epoch of each of an experiment's runs: from the summary's
+    ``curve`` where it keeps one (reports since it did), else from the run's log where it is at hand."""
     curves = []
     for run in summary["runs"]:
         log = Path(run["run_dir"]) / "progress.csv"
-        if log.is_file():
+        if "curve" in run:
+            rates = run["curve"]["success_rate"]
+            curves.append([{"epoch": i, "success_rate": log_number(v)} for i, v in enumerate(rates, 1)])
+        elif log.is_file():
             with log.open(newline="") as f:
                 rows = csv.DictReader(f)
                 curves.append([{k: log_number(row.get(k)) for k in CURVE_COLUMNS} for row in rows])
@@ -283,13 +300,7 @@ def write_report(
         f"    {result['command']}",
         "",
     ]
-    earlier: dict[str, list[str]] = {}
-    for r in result["runs"]:
-        if r.get("command"):
-            earlier.setdefault(r["command"], []).append(str(r["seed"]))
-    for command, seeds in earlier.items():
-        which = f"Seeds {', '.join(seeds)} are" if len(seeds) > 1 else f"Seed {seeds[0]} is"
-        lines += [f"{which} taken as trained and tested by an earlier run of", "", f"    {command}", ""]
+    lines += provenance(result["runs"], result["command"])
     lines += [
         f"Stable-Baselines3 {result['sb3_version']}'s PPO, `CnnPolicy` and every default (2048 steps per "
         "env and rollout, 10 epochs of minibatches of 64, learning rate 3e-4, one NatureCNN shared by "
@@ -348,6 +359,30 @@ def write_report(
     return path
 
 
+def provenance(runs: Sequence[Mapping[str, Any]], command: str) -> list[str]:
+    """Markdown lines naming, for the runs not both trained and tested by ``command``, what did each."""
+    groups: dict[tuple[str | None, str], list[str]] = {}
+    for run in runs:
+        tested = run.get("tested_by") or command
+        groups.setdefault((run["training"].get("command"), tested), []).append(str(run["seed"]))
+    lines = []
+    for (trained, tested), seeds in groups.items():
+        if trained == tested == command:
+            continue
+        which = f"Seeds {', '.join(seeds)} were" if len(seeds) > 1 else f"Seed {seeds[0]} was"
+        by_earlier = "the command above" if tested == command else "an earlier run of"
+        if trained == tested:
+            lines += [f"{which} trained and tested by an earlier run of", "", f"    {tested}", ""]
+            continue
+        if trained is None:
+            lines += [f"{which} trained before (the training log names no command)"]
+        else:
+            lines += [f"{which} trained by", "", f"    {trained}", ""]
+        lines += [f"and tested by {by_earlier}" + ("." if tested == command else ""), ""]
+        lines += [] if tested == command else [f"    {tested}", ""]
+    return lines
+
+
 def _beside_table(result: dict[str, Any], ours: Sequence[dict[str, Any]]) -> str:
     """SB3's mean over seeds beside ``ours`` (the same test and reward mode), and the paper's numbers."""
     trials = result["trials"]
@@ -384,6 +419,9 @@ def _beside_table(result: dict[str, Any], ours: Sequence[dict[str, Any]]) -> str
             formats = {r["update_dtype"] for r in experiment["runs"] if r["reward_mode"] == mode}
             label = f"this trainer, `{settings['preset']}` preset"
             label += f", curriculum {curriculum} epochs" if curriculum else ""
+            channels = settings.get("channels")
+            if channels and tuple(channels) != NetworkConfig().channels:
+                label += f", conv channels {', '.join(map(str, channels))}"
             label += f", {mode}, {'/'.join(sorted(formats))} updates ({len(summary['seeds'])} seeds)"
             rows.append(row(label, summary))
     for label, successes in PAPER_TABLE.items():
@@ -524,6 +562,7 @@ def main() -> int:
 
     log = sys.stderr if args.json else sys.stdout
     progress = not args.no_progress
+    command = "python bench/sb3_learning.py " + shlex.join(sys.argv[1:])
     runs = []
     for seed in args.seeds:
         if seed in earlier:
@@ -546,10 +585,13 @@ def main() -> int:
             print(f"seed {seed}: trained before ({run_dir}), testing", file=log)
         else:
             training = train_seed(
-                seed, run_dir, args.reward_mode, args.steps, args.num_envs, args.threads, progress
+                seed, run_dir, args.reward_mode, args.steps, args.num_envs, args.threads, progress, command
             )
+        training.setdefault("command", None)  # logs written before the training command was kept
         test = test_seed(run_dir, args.reward_mode, args.trials, args.test_seed, progress)
-        runs.append({"seed": seed, "run_dir": str(run_dir), "training": training, "test": test})
+        runs.append(
+            {"seed": seed, "run_dir": str(run_dir), "training": training, "test": test, "tested_by": command}
+        )
         cells = ", ".join(f"{test[str(n)]['successes']}/{n}" for n in args.trials)
         print(
             f"seed {seed}: {cells}; {training['wall_s'] / 60:.1f} min, {training['steps_per_s']:.1f} steps/s",
@@ -557,7 +599,7 @@ def main() -> int:
         )
 
     result: dict[str, Any] = {
-        "command": "python bench/sb3_learning.py " + shlex.join(sys.argv[1:]),
+        "command": command,
         **settings,
         "runs": runs,
         "summary": summarize(runs, args.reward_mode, args.trials),

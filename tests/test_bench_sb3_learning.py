@@ -1,0 +1,122 @@
+"""bench/sb3_learning.py's bookkeeping: which earlier reports --extend accepts, and what the report
+says about where each seed came from. SB3 itself is not needed (nor imported) for these."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("sb3_learning", ROOT / "bench" / "sb3_learning.py")
+assert _spec is not None and _spec.loader is not None
+sb3_learning = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(sb3_learning)
+
+SETTINGS = {"sb3_version": "2.9.2", "reward_mode": "hierarchical_once", "steps": 200000, "num_envs": 2}
+HEADER = "python bench/sb3_learning.py --seeds 0 1 2 --extend x/summary.json --report-dir x"
+
+
+def _cell(successes: int, trials: int) -> dict[str, Any]:
+    return {
+        "trials": trials,
+        "successes": successes,
+        "mean_steps_success": 20.0 if successes else None,
+        "wilson_95": [0.0, 1.0],
+    }
+
+
+def _run(seed: int, trained_by: str | None, tested_by: str | None, successes: int = 0) -> dict[str, Any]:
+    training: dict[str, Any] = {
+        "rollouts": [{"steps": 4096, "success_rate": float("nan")}],
+        "wall_s": 60.0,
+        "steps_per_s": 70.0,
+    }
+    if trained_by is not None:
+        training["command"] = trained_by
+    run = {
+        "seed": seed,
+        "run_dir": f"runs/sb3-learning/seed{seed}",
+        "training": training,
+        "test": {"50": _cell(successes, 50)},
+    }
+    if tested_by is not None:
+        run["tested_by"] = tested_by
+    return run
+
+
+def _write(tmp_path: Path, report: dict[str, Any]) -> Path:
+    path = tmp_path / "summary.json"
+    path.write_text(json.dumps(report))
+    return path
+
+
+def test_extend_refuses_a_missing_file_and_a_file_that_is_not_a_report(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"not a summary\.json written by this script"):
+        sb3_learning.earlier_report(tmp_path / "absent.json", SETTINGS)
+    with pytest.raises(ValueError, match=r"not a summary\.json written by this script"):
+        sb3_learning.earlier_report(_write(tmp_path, {"runs": [{"seed": 0}]}), SETTINGS)
+    (tmp_path / "broken.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"not a summary\.json"):
+        sb3_learning.earlier_report(tmp_path / "broken.json", SETTINGS)
+
+
+def test_extend_refuses_other_settings_naming_both_values(tmp_path: Path) -> None:
+    path = _write(tmp_path, {**SETTINGS, "steps": 1000, "command": HEADER, "runs": [_run(0, None, None)]})
+    with pytest.raises(ValueError, match=r"\(steps 1000 there, 200000 here\); give the same options"):
+        sb3_learning.earlier_report(path, SETTINGS)
+
+
+def test_extend_reads_runs_written_before_tested_by(tmp_path: Path) -> None:
+    """An older report named the testing command in ``command`` (or only in its header)."""
+    older = _run(0, None, None)
+    older["command"] = "python bench/sb3_learning.py --seeds 0"
+    report = {**SETTINGS, "command": HEADER, "runs": [older, _run(1, None, None)]}
+    runs = sb3_learning.earlier_report(_write(tmp_path, report), SETTINGS)["runs"]
+    assert [r["tested_by"] for r in runs] == ["python bench/sb3_learning.py --seeds 0", HEADER]
+    assert all("command" not in r and r["training"]["command"] is None for r in runs)
+
+
+def test_provenance_names_only_what_the_header_did_not_do() -> None:
+    earlier = "python bench/sb3_learning.py --seeds 0 1 --report-dir x"
+    trainer = "python bench/sb3_learning.py --seeds 2"
+    runs = [
+        _run(0, earlier, earlier),
+        _run(1, earlier, earlier),
+        _run(2, trainer, HEADER),
+        _run(3, HEADER, HEADER),
+    ]
+    text = "\n".join(sb3_learning.provenance(runs, HEADER))
+    assert "Seeds 0, 1 were trained and tested by an earlier run of\n\n    " + earlier in text
+    assert "Seed 2 was trained by\n\n    " + trainer + "\n\nand tested by the command above." in text
+    assert "Seed 3" not in text and HEADER not in text
+    assert sb3_learning.provenance([_run(3, HEADER, HEADER)], HEADER) == []
+
+
+def test_provenance_of_a_model_whose_log_names_no_trainer() -> None:
+    text = "\n".join(sb3_learning.provenance([_run(2, None, HEADER)], HEADER))
+    assert text.startswith("Seed 2 was trained before (the training log names no command)")
+    assert "tested by the command above." in text
+
+
+def test_report_lists_every_seed_and_its_provenance(tmp_path: Path) -> None:
+    earlier = "python bench/sb3_learning.py --seeds 0 --report-dir x"
+    runs = [_run(0, earlier, earlier, successes=44), _run(1, HEADER, HEADER)]
+    result = {
+        **SETTINGS,
+        "command": HEADER,
+        "trials": [50],
+        "test_seed": 0,
+        "machine": "test CPU",
+        "runs": runs,
+        "summary": sb3_learning.summarize(runs, SETTINGS["reward_mode"], [50]),
+    }
+    figure = sb3_learning.curves_figure([r["training"] for r in runs], [], 4000, tmp_path / "curves.png")
+    text = sb3_learning.write_report(result, [], tmp_path, figure).read_text()
+    assert "| 0    | 44/50" in text and "| 1    | 0/50" in text
+    assert "Seed 0 was trained and tested by an earlier run of" in text and "Seed 1" not in text
+    assert "44, 0" in text  # the per-seed column of the summary row
+    assert json.loads((tmp_path / "summary.json").read_text())["runs"][0]["tested_by"] == earlier
