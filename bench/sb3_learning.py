@@ -15,8 +15,9 @@ Each seed keeps the command that trained it (in its training log) and the one th
 report names both wherever they are not its own command.
 The table sets SB3 beside this trainer's reports on the same test and reward (``--ours``:
 experiments' ``summary.json``), and ``--report-dir`` writes it as a markdown report with the
-training curves (this trainer's from the first report's runs, where their ``progress.csv`` files
-are at hand; the summary keeps them, so a report extended later draws them too).
+training curves (this trainer's from the first report: the curves its summary keeps, else its runs'
+``progress.csv`` files where they are at hand; this report's summary keeps them too, so a report
+extended later draws them).
 
     python bench/sb3_learning.py --seeds 0 1 2                       # table
     python bench/sb3_learning.py --seeds 0 1 2 --json                # one JSON object
@@ -513,7 +514,8 @@ def main() -> int:
         nargs="*",
         default=list(OURS),
         help="this trainer's experiment summaries (summary.json) to set beside SB3; the first one's "
-        "runs' logs, where they exist (else the --extend report's copy), give the curves (default: "
+        "curves (kept in it, else its runs' logs where they exist, else the --extend report's copy) "
+        "are drawn (default: "
         "the float32 reports of the paper preset, minibatch and the curriculum)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
