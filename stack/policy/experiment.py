@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 import os
@@ -34,7 +35,7 @@ from tqdm import tqdm
 from stack.policy.checkpoint import load_checkpoint, load_policy, recorded_update_dtype
 from stack.policy.config import ObsMode, PresetName, RewardMode, get_preset
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, EvalConfig, evaluate
-from stack.policy.exceptions import PolicyError
+from stack.policy.exceptions import InvalidConfig, PolicyError
 from stack.policy.report import PAPER_TRIALS, ExperimentResults, RunResult, write_report
 from stack.policy.train import CHECKPOINT, LOG_CSV
 
@@ -111,8 +112,11 @@ class ExperimentConfig:
             problems.append(
                 f"confirm_seed = eval_seed = {self.eval_seed} (the second test needs other episodes)"
             )
-        if self.channels is not None and (len(self.channels) != 3 or min(self.channels) < 1):
-            problems.append(f"channels = {self.channels!r} (three, each >= 1)")
+        if self.channels is not None:
+            try:  # NetworkConfig's own check of the channels
+                dataclasses.replace(get_preset(self.preset).net, channels=self.channels)
+            except InvalidConfig as error:
+                problems.append(f"channels: {error}")
         for name in ("epochs", "steps_per_epoch", "num_envs", "torch_threads"):
             value = getattr(self, name)
             if value is not None and value < 1:
