@@ -371,7 +371,6 @@ def provenance(runs: Sequence[Mapping[str, Any]], command: str) -> list[str]:
         if trained == tested == command:
             continue
         which = f"Seeds {', '.join(seeds)} were" if len(seeds) > 1 else f"Seed {seeds[0]} was"
-        by_earlier = "the command above" if tested == command else "an earlier run of"
         if trained == tested:
             lines += [f"{which} trained and tested by an earlier run of", "", f"    {tested}", ""]
             continue
@@ -379,8 +378,10 @@ def provenance(runs: Sequence[Mapping[str, Any]], command: str) -> list[str]:
             lines += [f"{which} trained before (the training log names no command)"]
         else:
             lines += [f"{which} trained by", "", f"    {trained}", ""]
-        lines += [f"and tested by {by_earlier}" + ("." if tested == command else ""), ""]
-        lines += [] if tested == command else [f"    {tested}", ""]
+        if tested == command:
+            lines += ["and tested by the command above.", ""]
+        else:
+            lines += ["and tested by an earlier run of", "", f"    {tested}", ""]
     return lines
 
 

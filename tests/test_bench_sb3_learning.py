@@ -96,6 +96,16 @@ def test_provenance_names_only_what_the_header_did_not_do() -> None:
     assert sb3_learning.provenance([_run(3, HEADER, HEADER)], HEADER) == []
 
 
+def test_provenance_of_a_seed_trained_and_tested_by_two_earlier_runs() -> None:
+    trainer, tester = (
+        "python bench/sb3_learning.py --seeds 2",
+        "python bench/sb3_learning.py --seeds 2 --json",
+    )
+    text = "\n".join(sb3_learning.provenance([_run(2, trainer, tester)], HEADER))
+    assert text.startswith("Seed 2 was trained by\n\n    " + trainer)
+    assert "and tested by an earlier run of\n\n    " + tester in text
+
+
 def test_provenance_of_a_model_whose_log_names_no_trainer() -> None:
     text = "\n".join(sb3_learning.provenance([_run(2, None, HEADER)], HEADER))
     assert text.startswith("Seed 2 was trained before (the training log names no command)")
