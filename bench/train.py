@@ -53,6 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import stack  # noqa: F401 (registers stack/ArmGrasp-v0 where the env exists)
 from stack.policy.config import NetworkConfig, Precision, RewardMode, TrainConfig, get_preset
+from stack.policy.exceptions import InvalidConfig
 from stack.policy.networks import OBS_SHAPE, ActorCritic, preprocess
 from stack.policy.ppo import PPO, update_dtype
 from stack.policy.rewards import REWARDS
@@ -218,6 +219,11 @@ def main() -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
     channels = None if args.channels is None else tuple(args.channels)
+    if channels is not None:
+        try:
+            NetworkConfig(channels=channels)
+        except InvalidConfig as error:
+            parser.error(f"--channels: {error}")
 
     try:  # before anything runs: ours alone may take a quarter of an hour
         import stable_baselines3  # noqa: F401

@@ -1,10 +1,13 @@
-"""bench/sb3_learning.py's bookkeeping: which earlier reports --extend accepts, and what the report
-says about where each seed came from. SB3 itself is not needed (nor imported) for these."""
+"""The bench scripts' bookkeeping and input checks, without running a benchmark: bench/sb3_learning.py
+(which earlier reports --extend accepts, what the report says about where each seed came from) and
+bench/train.py's --channels. SB3 itself is not needed (nor imported) for these."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -130,3 +133,16 @@ def test_report_lists_every_seed_and_its_provenance(tmp_path: Path) -> None:
     assert "Seed 0 was trained and tested by an earlier run of" in text and "Seed 1" not in text
     assert "44, 0" in text  # the per-seed column of the summary row
     assert json.loads((tmp_path / "summary.json").read_text())["runs"][0]["tested_by"] == earlier
+
+
+def test_train_bench_refuses_bad_channels_before_anything_runs() -> None:
+    """bench/train.py's --channels goes through NetworkConfig's check, before SB3 is looked for."""
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "train.py"), "--channels", "4", "0", "8"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert "--channels: NetworkConfig.channels = (4, 0, 8); it needs three positive integers" in done.stderr
