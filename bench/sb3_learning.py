@@ -72,8 +72,8 @@ TRAINING = "training.json"
 MODEL = "model.zip"
 ROW = "sb3"
 """Name of SB3's row in the grasp test."""
-CURVE_COLUMNS = ("epoch", "success_rate")
-"""The columns of this trainer's logs that the figure draws (and the summary keeps)."""
+FIGURE_COLUMNS = ("epoch", "success_rate")
+"""What the figure draws of each run of this trainer, per epoch (and the summary keeps)."""
 
 
 def train_seed(
@@ -231,8 +231,19 @@ def run_curves(summary: Mapping[str, Any]) -> list[list[dict[str, float]]]:
         elif log.is_file():
             with log.open(newline="") as f:
                 rows = csv.DictReader(f)
-                curves.append([{k: log_number(row.get(k)) for k in CURVE_COLUMNS} for row in rows])
+                curves.append([{k: log_number(row.get(k)) for k in FIGURE_COLUMNS} for row in rows])
     return curves
+
+
+def earlier_curves(report: Mapping[str, Any], curves_of: str | None) -> list[list[dict[str, float]]]:
+    """The curves of this trainer that an earlier report kept, where it drew them from ``curves_of``
+    (the same ``--ours`` summary); none otherwise."""
+    if report.get("ours_curves_of") != curves_of:
+        return []
+    return [
+        [{k: log_number(row.get(k)) for k in FIGURE_COLUMNS} for row in rows]
+        for rows in report.get("ours_curves", [])
+    ]
 
 
 def curves_figure(
@@ -557,11 +568,7 @@ def main() -> int:
         except ValueError as error:
             parser.error(str(error))
         earlier = {int(run["seed"]): run for run in report["runs"]}
-        if not ours_curves and report.get("ours_curves_of") == curves_of:
-            ours_curves = [
-                [{k: log_number(v) for k, v in row.items()} for row in rows]
-                for rows in report.get("ours_curves", [])
-            ]
+        ours_curves = ours_curves or earlier_curves(report, curves_of)
 
     log = sys.stderr if args.json else sys.stdout
     progress = not args.no_progress

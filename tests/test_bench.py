@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -81,6 +82,16 @@ def test_extend_reads_runs_written_before_tested_by(tmp_path: Path) -> None:
     runs = sb3_learning.earlier_report(_write(tmp_path, report), SETTINGS)["runs"]
     assert [r["tested_by"] for r in runs] == ["python bench/sb3_learning.py --seeds 0", HEADER]
     assert all("command" not in r and r["training"]["command"] is None for r in runs)
+
+
+def test_an_earlier_reports_curves_are_taken_only_where_they_came_from_the_same_summary() -> None:
+    kept = [[{"epoch": 1, "success_rate": None}, {"epoch": 2, "success_rate": 0.25}]]
+    report = {"ours_curves_of": "docs/results/a/summary.json", "ours_curves": kept}
+    curves = sb3_learning.earlier_curves(report, "docs/results/a/summary.json")
+    assert curves[0][1] == {"epoch": 2.0, "success_rate": 0.25}
+    assert math.isnan(curves[0][0]["success_rate"])  # an empty cell
+    assert sb3_learning.earlier_curves(report, "docs/results/b/summary.json") == []
+    assert sb3_learning.earlier_curves({}, None) == []
 
 
 def test_provenance_names_only_what_the_header_did_not_do() -> None:
