@@ -582,6 +582,7 @@ def main() -> int:
         run_dir = args.out_dir / f"seed{seed}"
         if (run_dir / TRAINING).is_file() and (run_dir / MODEL).is_file():
             training = json.loads((run_dir / TRAINING).read_text())
+            training.setdefault("command", None)  # logs written before the training command was kept
             kept = {key: training[key] for key in ("steps", "num_envs", "reward_mode")}
             asked = {"steps": args.steps, "num_envs": args.num_envs, "reward_mode": args.reward_mode}
             asked_steps = {**asked, "steps": _rounded(args.steps, args.num_envs)}
@@ -597,7 +598,6 @@ def main() -> int:
             training = train_seed(
                 seed, run_dir, args.reward_mode, args.steps, args.num_envs, args.threads, progress, command
             )
-        training.setdefault("command", None)  # logs written before the training command was kept
         test = test_seed(run_dir, args.reward_mode, args.trials, args.test_seed, progress)
         runs.append(
             {"seed": seed, "run_dir": str(run_dir), "training": training, "test": test, "tested_by": command}
