@@ -218,10 +218,11 @@ def main() -> int:
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
+    sizes = dict(SIZES)
     channels = None if args.channels is None else tuple(args.channels)
     if channels is not None:
         try:
-            NetworkConfig(channels=channels)
+            sizes["ours"] = NetworkConfig(channels=channels)
         except InvalidConfig as error:
             parser.error(f"--channels: {error}")
 
@@ -254,7 +255,6 @@ def main() -> int:
     precisions: tuple[Precision, ...] = ("float32", "bfloat16") if auto == "bfloat16" else ("float32",)
     if auto == "float32":
         print("full-batch steps in bf16: not timed (this CPU has no native bf16)", file=log)
-    sizes = SIZES if channels is None else {**SIZES, "ours": NetworkConfig(channels=channels)}
     for name, cfg in sizes.items():
         for precision in precisions:
             key = name if precision == "float32" else f"{name}_bf16"
