@@ -114,6 +114,35 @@ def test_echo_prints_decoded_samples(live: str) -> None:
     assert '"encoding": "rgb8"' in out.stdout and '"shape": [768]' in out.stdout
 
 
+@pytest.mark.parametrize(
+    "args",
+    [("echo", "joint_states", "--count", "100000"), ("monitor", "--interval", "0.2", "--no-status")],
+    ids=["echo", "monitor"],
+)
+def test_a_tool_whose_reader_leaves_stops_quietly(live: str, args: tuple[str, ...]) -> None:
+    """``echo ... | head -1``: the tool ends at its next line, exit 0, no traceback."""
+    name, *rest = args
+    proc = subprocess.Popen(
+        [sys.executable, "-m", f"stack.bus.tools.{name}", *rest, "--connect", live, "--duration", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    started = time.monotonic()
+    try:
+        assert proc.stdout.readline()
+        proc.stdout.close()
+        returncode = proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    stderr = proc.stderr.read()
+    proc.stderr.close()
+    assert returncode == 0, stderr
+    assert "Traceback" not in stderr and "BrokenPipe" not in stderr, stderr
+    assert time.monotonic() - started < 30
+
+
 def test_record_writes_mcap_that_independent_readers_read(live: str, tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     out = tool("record", str(path), "--connect", live, "--duration", "2.5")

@@ -6,6 +6,7 @@ import argparse
 import functools
 import os
 import signal
+import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import fields, is_dataclass
@@ -40,6 +41,19 @@ def stop_on_signals() -> threading.Event:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     return stop
+
+
+def emit(line: str) -> bool:
+    """Print ``line`` to stdout; False once its reader has gone (``| head``), so the tool can stop quietly."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        # The interpreter flushes stdout again at exit; pointed at /dev/null, that flush succeeds.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return False
+    return True
 
 
 def codec_of(keys: Keys, key: str) -> Codec[Any] | None:

@@ -21,6 +21,7 @@ from stack.bus.messages import JsonCodec, unpack_attachment
 from stack.bus.tools.common import (
     check,
     codec_of,
+    emit,
     ros_message,
     stop_on_signals,
     to_plain,
@@ -87,7 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             record = describe(
                 node.keys, str(sample.key_expr), sample.payload.to_bytes(), attachment, args.full
             )
-            print(json.dumps(record) if args.json else _line(record), flush=True)
+            if not emit(json.dumps(record) if args.json else _line(record)):
+                break
             printed += 1
     finally:
         node.close()

@@ -23,7 +23,7 @@ from stack.bus.exceptions import ServiceError
 from stack.bus.keys import Keys
 from stack.bus.messages import EVENT, unpack_attachment
 from stack.bus.node import call
-from stack.bus.tools.common import check, codec_of, stop_on_signals, tool_node, tool_parser
+from stack.bus.tools.common import check, codec_of, emit, stop_on_signals, tool_node, tool_parser
 
 RATE_WINDOW = 2.0
 """Seconds over which the rate is measured."""
@@ -179,11 +179,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                     monitor.status = call(node.session, node.keys.srv_status, timeout=min(0.5, args.interval))
                 except ServiceError:
                     monitor.status = None
-            if not args.json:
-                print(("\033[2J\033[H" if tty else "") + monitor.render() + ("" if tty else "\n"), flush=True)
+            if args.json:
+                continue
+            if not emit(("\033[2J\033[H" if tty else "") + monitor.render() + ("" if tty else "\n")):
+                break
     finally:
         if args.json:
-            print(json.dumps(monitor.snapshot()), flush=True)
+            emit(json.dumps(monitor.snapshot()))
         node.close()
     return 0
 
