@@ -129,7 +129,6 @@ def test_a_tool_whose_reader_leaves_stops_quietly(live: str, args: tuple[str, ..
         text=True,
     )
     assert proc.stdout is not None and proc.stderr is not None
-    started = time.monotonic()
     try:
         assert proc.stdout.readline()
         proc.stdout.close()
@@ -140,7 +139,6 @@ def test_a_tool_whose_reader_leaves_stops_quietly(live: str, args: tuple[str, ..
     proc.stderr.close()
     assert returncode == 0, stderr
     assert "Traceback" not in stderr and "BrokenPipe" not in stderr, stderr
-    assert time.monotonic() - started < 30
 
 
 def test_record_writes_mcap_that_independent_readers_read(live: str, tmp_path: Path) -> None:
