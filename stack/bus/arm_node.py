@@ -38,6 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from stack import cli
 from stack.bus.cdr import canonical_stamp
 from stack.bus.exceptions import BusError, MessageError, Problem
 from stack.bus.messages import (
@@ -727,4 +728,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -32,6 +32,7 @@ import torch
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from stack import cli
 from stack.drivers.interface import ArmDriver
 from stack.policy.checkpoint import Policy, build_actor_critic, checkpoint_config, load_checkpoint
 from stack.policy.config import ObsMode, RewardMode, TrainConfig
@@ -581,4 +582,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    cli.run(main)

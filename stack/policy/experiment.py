@@ -32,6 +32,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from stack import cli
 from stack.policy.checkpoint import load_checkpoint, load_policy, recorded_update_dtype
 from stack.policy.config import ObsMode, PresetName, RewardMode, get_preset
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, EvalConfig, evaluate
@@ -476,4 +477,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    cli.run(main)

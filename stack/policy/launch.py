@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from stack import cli
 from stack.bus.ik_node import ik_arguments
 from stack.bus.launch import NodeProcess, free_endpoint, wait_for_nodes
 from stack.bus.messages import EVENT
@@ -139,4 +140,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    cli.run(main)

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from stack import cli
 from stack.bus.messages import CameraImage
 from stack.bus.node import HelpFormatter, add_run_arguments, configure_logging, stop_on_interrupt
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
@@ -79,4 +80,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from stack import cli
 from stack.robot import scene
 from stack.robot.dh import DH_TABLE, JOINT_NAMES
 from stack.robot.exceptions import RobotModelError
@@ -376,4 +377,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    cli.run(main)

@@ -9,11 +9,11 @@ printout of each phase, and a PNG of the camera at the end of each phase, side b
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from stack import cli
 from stack.bus.arm_node import add_arm_arguments, serve_arm
 from stack.bus.node import HelpFormatter
 from stack.sim_dart.config import (
@@ -96,4 +96,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

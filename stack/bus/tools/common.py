@@ -6,7 +6,6 @@ import argparse
 import functools
 import os
 import signal
-import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import fields, is_dataclass
@@ -14,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from stack import cli
 from stack.bus.exceptions import MessageError
 from stack.bus.keys import TOPICS, Keys
 from stack.bus.messages import CODECS, Codec
@@ -48,10 +48,7 @@ def emit(line: str) -> bool:
     try:
         print(line, flush=True)
     except BrokenPipeError:
-        # The interpreter flushes stdout again at exit; pointed at /dev/null, that flush succeeds.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
+        cli.silence_stdout()
         return False
     return True
 

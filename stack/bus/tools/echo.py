@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import json
 import queue
-import sys
 import time
 from collections.abc import Sequence
 from typing import Any
 
 import zenoh
 
+from stack import cli
 from stack.bus.messages import JsonCodec, unpack_attachment
 from stack.bus.tools.common import (
     check,
@@ -107,4 +107,4 @@ def _line(record: dict[str, Any]) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

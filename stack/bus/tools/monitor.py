@@ -19,6 +19,7 @@ from typing import Any
 
 import zenoh
 
+from stack import cli
 from stack.bus.exceptions import ServiceError
 from stack.bus.keys import Keys
 from stack.bus.messages import EVENT, unpack_attachment
@@ -191,4 +192,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import queue
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 import zenoh
 from mcap.writer import CompressionType, Writer
 
+from stack import cli
 from stack.bus.keys import Keys
 from stack.bus.messages import unpack_attachment
 from stack.bus.tools.common import (
@@ -149,4 +149,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -18,6 +18,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
+from stack import cli
 from stack.bus.exceptions import BusConfigError
 from stack.bus.keys import CMD_CARTESIAN, CMD_GRIPPER, CMD_JOINT, ESTOP, Keys
 from stack.bus.messages import CODECS
@@ -128,4 +129,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from stack import cli
 from stack.bus.exceptions import BusConfigError, MessageError
 from stack.bus.keys import Keys
 from stack.bus.messages import EVENT, IMAGE, JOINT_STATE, CameraImage
@@ -188,4 +189,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

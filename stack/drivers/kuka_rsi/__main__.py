@@ -10,8 +10,8 @@ after this node is up: until then the controller counts late answers and stops R
 from __future__ import annotations
 
 import argparse
-import sys
 
+from stack import cli
 from stack.drivers.kuka_rsi.config import RsiConfig, parse_address
 from stack.drivers.kuka_rsi.driver import RsiDriver
 
@@ -91,4 +91,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)

@@ -25,7 +25,6 @@ import math
 import select
 import socket
 import struct
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from stack import cli
 from stack.drivers.kuka_rsi.config import parse_address
 from stack.drivers.kuka_rsi.exceptions import RsiError, RsiProtocolError
 from stack.drivers.kuka_rsi.protocol import build_rob, parse_sen
@@ -384,4 +384,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.run(main)
