@@ -181,6 +181,25 @@ def test_silence_trips_without_any_packet(rig: Controller) -> None:
     np.testing.assert_array_equal(rig.cycle(), held)
 
 
+@pytest.mark.parametrize("unanswered", ["malformed", "duplicate", "stale"])
+def test_datagrams_without_an_answer_trip_as_silence_does(rig: Controller, unanswered: str) -> None:
+    """A stream of packets none of which is answered leaves the controller unanswered: it trips."""
+    rig.cycle()
+    rig.answerer.set_control(1, True, START + 5.0)
+    held = rig.cycle()
+    last = rig.ipoc - 4
+    for _ in range(6):
+        if unanswered == "malformed":
+            rig.cycle(b"<Rob><IPOC>garbage</IPOC></Rob>", send=False)
+        elif unanswered == "duplicate":
+            rig.cycle(rig.packet(ipoc=last), send=False)
+        else:
+            rig.cycle(age_ns=CYCLE_NS)
+    assert rig.answerer.tripped and rig.answerer.consecutive_missed == 5
+    assert rig.counters()["trips"] == 1 and rig.counters()["answered"] == 2
+    np.testing.assert_array_equal(rig.cycle(), held)
+
+
 def test_ipoc_wraps_at_32_bits() -> None:
     rig = Controller(Answerer(RsiConfig(miss_limit=5)))
     rig.ipoc = 2**32 - 8

@@ -4,6 +4,7 @@ Every run is bounded: the emulator runs a fixed number of cycles and each wait h
 """
 
 import json
+import multiprocessing
 import os
 import socket
 import subprocess
@@ -251,3 +252,23 @@ def test_activate_refuses_when_the_link_is_down(tmp_path: Path) -> None:
             wait_until(lambda: driver.snapshot().tripped)
             with pytest.raises(LifecycleError, match="link is down"):
                 driver.activate()
+
+
+def test_disconnects_and_connects_again_after_the_answering_process_died(tmp_path: Path) -> None:
+    port = free_udp_port()
+    with emulator(port, tmp_path, cycles=3000, max_late=10_000) as run:
+        driver = driver_for(port, miss_limit=1000)
+        driver.connect()
+        driver.activate()
+        (loop,) = [p for p in multiprocessing.active_children() if p.name == "kuka-rsi-answer"]
+        loop.kill()
+        loop.join(5.0)
+        with pytest.raises(RsiError, match="has ended"):
+            driver.read_state()
+        assert driver.state is LifecycleState.INACTIVE
+        driver.disconnect()
+        assert driver.state is LifecycleState.UNCONFIGURED
+        driver.connect()
+        with driver:
+            wait_until(lambda: driver.diagnostics()["answered"] > 10)
+        run.process.kill()

@@ -287,6 +287,8 @@ class Answerer:
                 counts[_STALE] += 1
             newest = (packet, arrival_ns, sender)
         if newest is None:
+            # Datagrams that get no answer leave the controller as unanswered as silence does.
+            self.idle(now_ns)
             return None
         packet, arrival_ns, sender = newest
         if now_ns - arrival_ns >= self.cycle_ns:
@@ -296,6 +298,7 @@ class Answerer:
                 f"<Rob> IPOC {packet.ipoc} waited {(now_ns - arrival_ns) / 1e6:.1f} ms in the socket, "
                 "past the cycle: not answered (is the machine overloaded?)",
             )
+            self.idle(now_ns)
             return None
         return self._answer(packet, arrival_ns), sender
 
@@ -347,7 +350,7 @@ class Answerer:
         self.latency_count += 1
 
     def idle(self, now_ns: int) -> None:
-        """Account for the time since the last answered packet when no datagram came [ns]."""
+        """Account for the time since the last answered packet when none is answered now [ns]."""
         if self.latest is None:
             return
         silent = math.floor((now_ns - self.last_arrival_ns) / self.cycle_ns - 0.5)
@@ -539,7 +542,9 @@ class AnswerLoop:
         if self._process is None:
             return
         if self._stop is not None:
-            self._stop.send_bytes(b"stop")
+            # A process that has died reads no more; the pipe is then broken and there is no one to tell.
+            with contextlib.suppress(BrokenPipeError):
+                self._stop.send_bytes(b"stop")
             self._stop.close()
             self._stop = None
         self._process.join(timeout)
