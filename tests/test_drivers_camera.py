@@ -1,6 +1,7 @@
 """The camera source: a video file written here plays back resized, in RGB, stamped and counted."""
 
 import itertools
+import math
 import os
 import signal
 import socket
@@ -98,6 +99,9 @@ def test_read_before_open_and_bad_config(video: Path) -> None:
         VideoCaptureSource(CameraConfig(source=str(video))).read()
     with pytest.raises(DriverError):
         CameraConfig(width=0)
+    for timeout in (0.0, math.nan, math.inf):
+        with pytest.raises(CameraError, match="open_timeout"):
+            CameraConfig(open_timeout=timeout)
     assert CameraConfig(source="2").kind == "device" and CameraConfig(source="http://cam/x").kind == "url"
 
 

@@ -96,6 +96,8 @@ def test_send_returns_the_clipped_command() -> None:
         arm.send(JointCommand(np.zeros(6), gripper=float("inf")))
     with pytest.raises(DriverError, match="not a number"):
         arm.send(JointCommand(np.zeros(6), gripper="open"))  # type: ignore[arg-type]
+    with pytest.raises(DriverError, match="not an array of numbers"):
+        arm.send(JointCommand(["a"] * 6))  # type: ignore[arg-type]
     assert len(arm.written) == 1
     # Lists and integers are commands too; the gripper comes back a float, its range clipped.
     sent = arm.send(JointCommand([0, 1, 2, 3, 4, 5], gripper=-2))  # type: ignore[arg-type]

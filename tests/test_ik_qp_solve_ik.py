@@ -1,5 +1,7 @@
 """IkSolver: bounded, finite joint steps for any input; exact agreement; failures become zero motion."""
 
+import math
+
 import numpy as np
 import pytest
 import qpsolvers
@@ -228,6 +230,18 @@ def test_bad_config_is_refused_by_name() -> None:
         IkConfig(max_step=-0.1)
     with pytest.raises(InvalidConfig, match="tool_axis"):
         IkConfig(tool_axis=(0.0, 0.0, 0.0))
+    # NaN passes every comparison test; infinity passes > 0.
+    with pytest.raises(InvalidConfig, match="tool_axis"):
+        IkConfig(tool_axis=(math.nan, 0.0, -1.0))
+    with pytest.raises(InvalidConfig, match=r"IkConfig\.orientation_weight = inf"):
+        IkConfig(orientation_weight=math.inf)
+    with pytest.raises(InvalidConfig, match=r"IkConfig\.dt = nan"):
+        IkConfig(dt=math.nan)
+
+
+def test_reach_refuses_a_negative_step_count() -> None:
+    with pytest.raises(InvalidInput, match="max_steps = -1"):
+        IkSolver(CONFIG).reach(np.zeros(6), [0.5, 0.0, 0.3], max_steps=-1)
 
 
 def test_osqp_backend_prints_nothing(capfd: pytest.CaptureFixture[str]) -> None:

@@ -1,5 +1,7 @@
 """RSI packets: the controller's <Rob> layout, the <Sen> answer, and clear errors for bad packets."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -163,7 +165,10 @@ def test_config_checks() -> None:
     assert RsiConfig(cycle_time=0.012).ipoc_step == 12
     for bad in (
         {"cycle_time": 0.0},
+        {"cycle_time": math.inf},
         {"max_step_deg": -1.0},
+        {"max_step_deg": math.inf},
+        {"connect_timeout": math.nan},
         {"miss_limit": 0},
         {"port": 70000},
         {"joint_lower": (0.0,) * 6, "joint_upper": (0.0,) * 6},
@@ -177,7 +182,7 @@ def test_config_checks() -> None:
 def test_parse_address() -> None:
     assert parse_address("192.168.1.25:59152") == ("192.168.1.25", 59152)
     assert parse_address("[::1]:7") == ("::1", 7)
-    for bad in ("59152", "host:", ":1", "host:port", "host:70000"):
+    for bad in ("59152", "host:", ":1", "host:port", "host:70000", "host:\u00b2"):
         with pytest.raises(RsiError, match="HOST:PORT"):
             parse_address(bad)
 

@@ -9,6 +9,7 @@ publishes them on the bus under the simulator's image key.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -47,6 +48,8 @@ class CameraConfig:
             raise CameraError(f"image size {self.width}x{self.height} must be positive")
         if self.at_end not in ("loop", "stop"):
             raise CameraError(f"at_end {self.at_end!r} must be 'loop' or 'stop'")
+        if not 0 < self.open_timeout < math.inf:
+            raise CameraError(f"open_timeout {self.open_timeout} s must be positive and finite")
 
     @property
     def kind(self) -> Literal["device", "url", "file"]:

@@ -140,7 +140,10 @@ class ArmDriver(abc.ABC):
             DriverError: for a wrong shape or a non-finite value, which no clipping can repair.
 
         """
-        positions = np.asarray(command.positions, dtype=float)
+        try:
+            positions = np.asarray(command.positions, dtype=float)
+        except (TypeError, ValueError):
+            raise DriverError(f"joint command {command.positions!r} is not an array of numbers") from None
         if positions.shape != self.lower.shape:
             raise DriverError(f"joint command has shape {positions.shape}, expected {self.lower.shape}")
         try:

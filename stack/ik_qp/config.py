@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,12 +54,13 @@ class IkConfig:
             "tolerance": self.tolerance > 0,
         }
         for name, ok in checks.items():
-            if not ok:
+            if not (ok and math.isfinite(getattr(self, name))):
                 value = getattr(self, name)
                 raise InvalidConfig(
-                    f"IkConfig.{name} = {value!r} is out of range; "
-                    "dt, max_step, max_rotation_step, damping and tolerance must be > 0, "
+                    f"IkConfig.{name} = {value!r} is out of range; all are finite, "
+                    "dt, max_step, max_rotation_step, damping and tolerance > 0, "
                     "orientation_weight and limit_margin >= 0"
                 )
-        if len(self.tool_axis) != 3 or sum(a * a for a in self.tool_axis) < 1e-12:
-            raise InvalidConfig(f"IkConfig.tool_axis = {self.tool_axis!r} must be a non-zero 3-vector")
+        axis = self.tool_axis
+        if len(axis) != 3 or not all(math.isfinite(a) for a in axis) or sum(a * a for a in axis) < 1e-12:
+            raise InvalidConfig(f"IkConfig.tool_axis = {axis!r} must be a finite, non-zero 3-vector")

@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from stack.ik_qp.backends import QpBackend, make_backend
 from stack.ik_qp.config import IkConfig
+from stack.ik_qp.exceptions import InvalidInput
 from stack.ik_qp.kinematics import Kinematics, as_finite_vector
 from stack.ik_qp.limits import JointLimits
 from stack.ik_qp.problem import IkProblem, build_ik, pointing_error, unit_axis
@@ -141,7 +142,14 @@ class IkSolver:
         Applies :meth:`solve_to_target` repeatedly, as a perfectly tracking arm would, until the
         position error is below ``position_tolerance`` [m] and the tilt below ``tilt_tolerance``
         [rad], or ``max_steps`` have run. Every intermediate state respects the joint limits.
+
+        Raises:
+            InvalidInput: ``q`` or ``target`` has the wrong shape or holds NaN or infinity, or
+                ``max_steps`` is negative.
+
         """
+        if max_steps < 0:
+            raise InvalidInput(f"max_steps = {max_steps}; it must be >= 0 (0 only measures the start)")
         goal = as_finite_vector(target, 3, "target")
         joints = as_finite_vector(q, self.kinematics.nq, "q")
         for step in range(max_steps + 1):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +20,7 @@ def parse_address(address: str) -> tuple[str, int]:
 
     """
     host, sep, port = address.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+    if not sep or not host or not port.isascii() or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise RsiError(f"address {address!r} is not HOST:PORT, for example 0.0.0.0:59152")
     return host.strip("[]"), int(port)
 
@@ -55,10 +56,12 @@ class RsiConfig:
         check_sen_type(self.sen_type)
         if not 0 <= self.port <= 65535:
             raise RsiError(f"port {self.port} is out of 0..65535")
-        if not self.cycle_time > 0:
+        if not 0 < self.cycle_time < math.inf:
             raise RsiError(f"cycle_time {self.cycle_time} s must be positive (0.004 or 0.012 on KRC4)")
-        if not self.max_step_deg > 0:
-            raise RsiError(f"max_step_deg {self.max_step_deg} must be positive")
+        if not 0 < self.max_step_deg < math.inf:
+            raise RsiError(f"max_step_deg {self.max_step_deg} must be positive and finite")
+        if not 0 < self.connect_timeout < math.inf:
+            raise RsiError(f"connect_timeout {self.connect_timeout} s must be positive and finite")
         if self.miss_limit < 1:
             raise RsiError(f"miss_limit {self.miss_limit} must be at least 1 cycle")
         lower, upper = np.asarray(self.joint_lower), np.asarray(self.joint_upper)
