@@ -327,6 +327,18 @@ INF = float("inf")
         (m.JSON, m.JSON.encode({"a": 1})[:-3] + b"]\x00", Problem.DECODE),
         (m.JSON, ros_bytes(T["std_msgs/msg/String"](data="[1, 2]"), "std_msgs/msg/String"), Problem.TYPE),
         (m.JSON, ros_bytes(T["std_msgs/msg/String"](data='{"x": NaN}'), "std_msgs/msg/String"), Problem.NAN),
+        (
+            m.JSON,
+            ros_bytes(T["std_msgs/msg/String"](data='{"x": 1e999}'), "std_msgs/msg/String"),
+            Problem.NAN,
+        ),
+        (
+            m.JSON,
+            ros_bytes(
+                T["std_msgs/msg/String"](data='{"x": ' + "[" * 5000 + "]" * 5000 + "}"), "std_msgs/msg/String"
+            ),
+            Problem.DECODE,
+        ),
         (m.EVENT, m.JSON.encode({"reason": "x"}), Problem.TYPE),
         (m.JOINT_STATE, b"\x01\x01\x00\x00" + bytes(40), Problem.DECODE),
     ],

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from bus_helpers import hub_and_peer, wait_for_subscriber, wait_until
 
-from stack.bus.exceptions import BusError, Problem, ServiceError
+from stack.bus.exceptions import BusConfigError, BusError, Problem, ServiceError
 from stack.bus.launch import alive_nodes, wait_for_nodes
 from stack.bus.messages import CARTESIAN, GRIPPER, CartesianCommand
 from stack.bus.node import HelpFormatter, Mailbox, Node, Received, ServiceRequest, call
@@ -151,6 +151,14 @@ def test_every_node_reports_its_counters_and_shows_while_alive() -> None:
         assert wait_until(lambda: "worker" not in alive_nodes(watcher.session, watcher.keys), timeout=10)
         with pytest.raises(BusError, match="worker"):
             wait_for_nodes(watcher.session, watcher.keys, ["worker"], timeout=0.5)
+
+
+def test_a_bad_node_name_is_refused_before_the_port_is_taken() -> None:
+    hub, _ = hub_and_peer()
+    with pytest.raises(BusConfigError, match="node name 'bad name'"):
+        Node("bad name", hub)
+    with Node("good", hub) as node:  # the same listen endpoint: free again
+        assert node.name == "good"
 
 
 def test_mailbox_keeps_the_newest_item() -> None:

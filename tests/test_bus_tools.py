@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +22,15 @@ from rosbags.highlevel import AnyReader
 
 from stack.bus.arm_node import ArmNode, ArmNodeConfig
 from stack.bus.ik_node import IkNode
-from stack.bus.messages import GRIPPER, JOINT_STATE, WIRE_JOINT_NAMES
+from stack.bus.keys import Keys
+from stack.bus.messages import GRIPPER, JOINT_STATE, WIRE_JOINT_NAMES, CdrWriter
 from stack.bus.node import Node
 from stack.bus.policy_node import PolicyNode
 from stack.bus.session import BusConfig
+from stack.bus.tools.echo import describe, json_line
+from stack.bus.tools.monitor import Monitor
+from stack.bus.tools.record import Recorder
+from stack.bus.tools.replay import replay
 
 PERIOD = 0.02
 
@@ -114,6 +120,47 @@ def test_echo_prints_decoded_samples(live: str) -> None:
     assert '"encoding": "rgb8"' in out.stdout and '"shape": [768]' in out.stdout
 
 
+def test_echo_json_of_a_nan_sample_is_strict_json() -> None:
+    writer = CdrWriter()
+    writer.f64(float("nan"))
+    record = describe(Keys(), "stack/arm0/cmd/gripper", writer.payload(), None, False)
+    assert record["valid"] is False and "nan" in record["error"]
+
+    def refuse(token: str) -> None:
+        raise ValueError(f"not strict JSON: {token}")
+
+    parsed = json.loads(json_line(record), parse_constant=refuse)
+    assert parsed["message"] == {"data": "nan"}
+
+
+@dataclass
+class _Payload:
+    data: bytes
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@dataclass
+class _Sample:
+    """What Monitor.on_sample reads of a zenoh.Sample."""
+
+    key_expr: str
+    payload: _Payload
+    attachment: None = None
+
+
+@pytest.mark.parametrize("validate", [True, False])
+def test_monitor_counts_a_malformed_event_whether_or_not_it_validates(validate: bool) -> None:
+    monitor = Monitor(Keys(), validate=validate)
+    good = CdrWriter()
+    good.string('{"event": "hold", "reason": "test"}')
+    for payload in (b"\x00\x01\x00\x00garbage", good.payload()):
+        monitor.on_sample(_Sample("stack/arm0/events", _Payload(payload)))  # type: ignore[arg-type]
+    assert monitor.stats["stack/arm0/events"].invalid == 1
+    assert list(monitor.events) == [{"event": "hold", "reason": "test"}]
+
+
 @pytest.mark.parametrize(
     "args",
     [("echo", "joint_states", "--count", "100000"), ("monitor", "--interval", "0.2", "--no-status")],
@@ -182,6 +229,16 @@ def test_record_writes_mcap_that_independent_readers_read(live: str, tmp_path: P
         assert seen == written["stack/arm0/joint_states"]
 
 
+def test_record_keys_before_the_file(live: str, tmp_path: Path) -> None:
+    """``--keys`` takes one value (comma-separated) per option, so OUT may follow it."""
+    path = tmp_path / "two.mcap"
+    args = ("--connect", live, "--duration", "1.5", "--keys", "joint_states", "--keys", "camera/image,")
+    out = tool("record", *args, str(path))
+    assert out.returncode == 0, out.stderr
+    written = json.loads(out.stdout.strip().splitlines()[-1])["written"]
+    assert set(written) == {"stack/arm0/joint_states", "stack/arm0/camera/image"}
+
+
 def test_replay_republishes_with_the_original_timing(live: str, tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     assert tool("record", str(path), "--connect", live, "--duration", "2").returncode == 0
@@ -208,6 +265,29 @@ def test_replay_republishes_with_the_original_timing(live: str, tmp_path: Path) 
     assert not any("cmd/" in key for key in published)  # commands stay out unless asked for
     assert len(arrivals) == len(times)
     assert abs((arrivals[-1] - arrivals[0]) - span) < 0.25 + 0.1 * span
+
+
+@pytest.mark.parametrize("end", ["duration", "stop"])
+def test_replay_ends_in_the_middle_of_a_gap(tmp_path: Path, end: str) -> None:
+    """A recording with a minute between two messages: --duration and Ctrl-C end the wait."""
+    path = tmp_path / "gap.mcap"
+    recorder = Recorder(path, Keys())
+    payload = GRIPPER.encode(1.0)
+    for log_time in (1_000_000_000, 61_000_000_000):
+        recorder.write("stack/arm0/cmd/gripper", payload, None, log_time)
+    recorder.close()
+    stop = threading.Event()
+    hub, _ = hub_and_peer()
+    with Node("replayer", hub) as node:
+        started = time.monotonic()
+        if end == "duration":
+            published = replay(node, path, with_commands=True, stop=stop, duration=0.5)
+        else:
+            threading.Timer(0.5, stop.set).start()
+            published = replay(node, path, with_commands=True, stop=stop)
+        elapsed = time.monotonic() - started
+    assert published == {"stack/arm0/cmd/gripper": 1}
+    assert elapsed < 30.0  # not the minute to the second message
 
 
 def test_video_saves_gif_png_and_mp4(live: str, tmp_path: Path) -> None:

@@ -952,6 +952,16 @@ def _refuse_constant(name: str) -> float:
     raise MessageError(Problem.NAN, f"JSON holds {name}; send finite numbers")
 
 
+def _finite_float(text: str) -> float:
+    """A JSON number as a float; one too large for a double (``1e999``) would otherwise be inf."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise MessageError(
+            Problem.NAN, f"JSON number {text[:32]} is beyond a double's range; send finite numbers"
+        )
+    return value
+
+
 @dataclass(frozen=True)
 class JsonCodec(Codec[dict[str, Any]]):
     """A JSON object as ``std_msgs/msg/String`` (status, service requests and replies)."""
@@ -976,9 +986,11 @@ class JsonCodec(Codec[dict[str, Any]]):
         text = reader.string("data")
         reader.finish()
         try:
-            value = json.loads(text, parse_constant=_refuse_constant)
+            value = json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
         except json.JSONDecodeError as error:
             raise MessageError(Problem.DECODE, f"String is not JSON: {error}") from None
+        except RecursionError:
+            raise MessageError(Problem.DECODE, "JSON is nested too deeply to decode") from None
         if not isinstance(value, dict):
             raise MessageError(Problem.TYPE, f"JSON is a {type(value).__name__}, expected an object")
         return value

@@ -299,11 +299,12 @@ class Node:
         self.keys: Keys = self.bus.keys
         self.log = logging.getLogger(f"stack.bus.{name}")
         self.drops = DropCounter(self.log)
+        token = self.keys.node(name)  # a bad name is refused before a session and its port are opened
         self._owns_session = session is None
         self.session = session if session is not None else open_session(self.bus)
         self._declared: list[Any] = []
         self._closed = False
-        self._token = self.session.liveliness().declare_token(self.keys.node(name))
+        self._token = self.session.liveliness().declare_token(token)
         self._events = self.publisher(self.keys.events, EVENT)
         self.info: Callable[[], dict[str, Any]] | None = None
         """Extra figures for the node's status reply (called on a Zenoh thread)."""

@@ -3,12 +3,14 @@
 KEY is a suffix of the namespace (``joint_states``, ``camera/image``, ``events``, ``camera/**``)
 or a full key expression. Each line shows the key, the sequence number, the ROS 2 message as rosbags
 decodes it (long arrays such as image pixels summarized unless ``--full``) and, for a sample that
-a node would drop, why. ``--json`` prints one JSON object per line instead.
+a node would drop, why. ``--json`` prints one JSON object per line instead (strict JSON: a NaN
+or infinity in a sample that a node would drop is written as the string ``"nan"``, ``"inf"``).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import queue
 import time
 from collections.abc import Sequence
@@ -88,12 +90,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             record = describe(
                 node.keys, str(sample.key_expr), sample.payload.to_bytes(), attachment, args.full
             )
-            if not emit(json.dumps(record) if args.json else _line(record)):
+            if not emit(json_line(record) if args.json else _line(record)):
                 break
             printed += 1
     finally:
         node.close()
     return 0
+
+
+def json_line(record: dict[str, Any]) -> str:
+    """``record`` as one line of strict JSON, which jq and other JSON readers accept."""
+    return json.dumps(_finite(record), allow_nan=False)
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with each NaN or infinity as its name, a string (JSON has no such numbers)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {key: _finite(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(item) for item in value]
+    return value
 
 
 def _line(record: dict[str, Any]) -> str:

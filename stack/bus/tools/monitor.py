@@ -70,7 +70,9 @@ class Monitor:
         attachment = sample.attachment
         stamp = unpack_attachment(attachment.to_bytes() if attachment is not None else None)
         codec = codec_of(self.keys, key)
-        error = check(codec, payload) if (codec is not None and self.validate) else None
+        # Events are few and the table shows the latest, so they are decoded even without validation.
+        decode = self.validate or key == self.keys.events
+        error = check(codec, payload) if (codec is not None and decode) else None
         now = time.monotonic()
         with self._lock:
             stats = self.stats.setdefault(key, KeyStats())
@@ -160,7 +162,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--json", action="store_true", help="print one JSON snapshot at the end, no table")
     parser.add_argument("--no-status", action="store_true", help="do not query the arm node's status")
-    parser.add_argument("--no-validate", action="store_true", help="do not decode samples (saves CPU)")
+    parser.add_argument(
+        "--no-validate", action="store_true", help="do not decode samples other than events (saves CPU)"
+    )
     args = parser.parse_args(argv)
     stop = stop_on_signals()
     node = tool_node("monitor", args)

@@ -102,8 +102,13 @@ class Recorder:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = tool_parser("record", __doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("out", type=Path, help="MCAP file to write")
+    # One value per option, so that the option cannot swallow OUT (``--keys joint_states run.mcap``).
     parser.add_argument(
-        "--keys", nargs="+", metavar="KEY", help="only these key suffixes (default: every topic)"
+        "--keys",
+        type=lambda text: [key for key in text.split(",") if key],
+        action="extend",
+        metavar="KEY[,KEY...]",
+        help="only these key suffixes, comma-separated or the option repeated (default: every topic)",
     )
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--count", type=int, help="stop after this many messages written")

@@ -10,7 +10,9 @@ a live arm.
 from __future__ import annotations
 
 import json
+import math
 import sys
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -69,20 +71,24 @@ def replay(
     path: Path,
     rate: float = 1.0,
     with_commands: bool = False,
-    stop: Any = None,
+    stop: threading.Event | None = None,
     duration: float | None = None,
 ) -> dict[str, int]:
-    """Publish the recording at ``path``; returns key -> messages published."""
+    """Publish the recording at ``path``; returns key -> messages published.
+
+    Ends at the recording's end, when ``stop`` is set, or ``duration`` [s] after the start, even
+    in the middle of a gap between two messages.
+    """
     source = recorded_namespace(path)
     keys: Keys = node.keys
     publishers: dict[str, TypedPublisher[Any]] = {}
     published: dict[str, int] = {}
+    stop = stop if stop is not None else threading.Event()
     start_wall = time.monotonic()
+    deadline = start_wall + duration if duration is not None else math.inf
     first_log: int | None = None
     for key, log_time, payload in recorded(path):
-        if stop is not None and stop.is_set():
-            break
-        if duration is not None and time.monotonic() - start_wall > duration:
+        if stop.is_set() or time.monotonic() > deadline:
             break
         if source is not None and key.startswith(source + "/"):
             key = keys.key(key[len(source) + 1 :])
@@ -93,9 +99,8 @@ def replay(
             first_log = log_time
         if rate > 0:
             due = start_wall + (log_time - first_log) / 1e9 / rate
-            delay = due - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            if stop.wait(max(0.0, min(due, deadline) - time.monotonic())) or due > deadline:
+                break
         if key not in publishers:
             codec = CODECS[topic.codec] if topic is not None else CODECS["json"]
             publishers[key] = node.publisher(key, codec)
