@@ -144,3 +144,5 @@ def test_bad_network_config_is_refused():
         NetworkConfig(channels=(8, 16))  # type: ignore[arg-type]
     with pytest.raises(InvalidConfig, match="hidden"):
         NetworkConfig(hidden=0)
+    with pytest.raises(InvalidConfig, match="leave nothing of a 84x84 image"):
+        ActorCritic(cfg=NetworkConfig(kernels=(9, 9, 9), strides=(4, 4, 4)))

@@ -241,6 +241,14 @@ def test_invalid_options_are_refused(options, message):
         EvalConfig(**options)
 
 
+def test_an_invalid_option_on_the_command_line_is_a_usage_error(capsys):
+    """tyro shows an InvalidConfig (a ValueError) as a usage error, exit 2; anything else as a traceback."""
+    with pytest.raises(SystemExit) as exit_:
+        evaluate_module.main(["--trials", "0"])
+    assert exit_.value.code == 2
+    assert "EvalConfig.trials" in capsys.readouterr().err
+
+
 def test_joint_positions_come_from_the_task_envs_arm_driver():
     env = gym.make("stack/ArmGrasp-v0")
     try:

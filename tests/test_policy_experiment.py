@@ -193,3 +193,10 @@ def test_a_failed_run_names_its_log_and_stops_before_the_report(tmp_path, point_
 def test_invalid_experiments_are_refused(options, message):
     with pytest.raises(PolicyError, match=message):
         ExperimentConfig(**options)
+
+
+def test_an_invalid_experiment_on_the_command_line_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--eval-seed", "1"])
+    assert exit_.value.code == 2
+    assert "confirm_seed" in capsys.readouterr().err

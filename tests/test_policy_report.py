@@ -178,6 +178,18 @@ def test_sparse_as_good_as_hierarchical_is_said_so(tmp_path, failures, finding):
     assert finding in write_report(results, tmp_path / "results").read_text()
 
 
+def test_sparse_above_the_hierarchical_interval_is_said_to_learn_better(tmp_path):
+    runs = [
+        RunResult(m, s, tmp_path, _rows(1.0), _evaluation(list(range(40)) if m == "hierarchical" else [0]))
+        for m in ("hierarchical", "sparse")
+        for s in (0, 1)
+    ]
+    settings = {"preset": "paper", "epochs": 5, "steps_per_epoch": 4000, "env_id": "env", "obs_mode": "rgbd"}
+    results = ExperimentResults(runs, TRIALS, 0, pick_best(runs, 50), None, 1, settings, "cmd")
+    text = write_report(results, tmp_path / "results").read_text()
+    assert "The sparse reward learns better here" in text and "learns as well" not in text
+
+
 def test_a_curriculum_is_said_and_its_absence_is_not(tmp_path):
     runs = [RunResult("hierarchical_once", s, tmp_path, _rows(1.0), _evaluation([])) for s in (0, 1)]
     settings = {"preset": "paper", "epochs": 5, "steps_per_epoch": 4000, "env_id": "env", "obs_mode": "rgbd"}

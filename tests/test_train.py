@@ -271,6 +271,10 @@ def test_starting_over_an_existing_run_or_resuming_nothing_is_refused(trained, t
         (lambda p: torch.save({"format": "something else"}, p), "not a PPO checkpoint"),
         (lambda p: torch.save({**torch.load(p), "version": 99}, p), "format version 99"),
         (lambda p: torch.save({k: v for k, v in torch.load(p).items() if k != "model"}, p), "lacks"),
+        (lambda p: torch.save({**torch.load(p), "model": None}, p), r"value in model \(NoneType\)"),
+        (lambda p: torch.save({**torch.load(p), "epoch": "x"}, p), r"epoch \(str\)"),
+        (lambda p: torch.save({**torch.load(p), "log_rows": None}, p), r"log_rows \(NoneType\)"),
+        (lambda p: torch.save({**torch.load(p), "rng": {}}, p), r"rng \(keys \[\], expected"),
     ],
 )
 def test_a_corrupt_checkpoint_is_refused_with_the_file_and_the_fix(trained, tmp_path, damage, message):
@@ -283,6 +287,31 @@ def test_a_corrupt_checkpoint_is_refused_with_the_file_and_the_fix(trained, tmp_
     # One line, and not torch's advice to load with weights_only=False (which runs the file's code).
     assert "\n" not in str(error.value) and "weights_only" not in str(error.value)
     with pytest.raises(CheckpointError):
+        load_policy(path)
+
+
+def test_a_checkpoints_error_names_the_fix_of_its_use(trained, tmp_path):
+    """Resuming, warm-starting and loading a policy each get their own advice."""
+    missing = tmp_path / "none.pt"
+    with pytest.raises(CheckpointError, match="without --resume"):
+        load_checkpoint(missing)
+    with pytest.raises(CheckpointError, match="path given to --init-from"):
+        train(_config(tmp_path / "warm", init_from=missing))
+    with pytest.raises(CheckpointError, match="path given to --checkpoint"):
+        load_policy(missing)
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError) as error:
+        load_policy(damaged)
+    assert "--checkpoint of an intact run" in str(error.value) and "--resume" not in str(error.value)
+
+
+def test_a_checkpoint_whose_network_does_not_fit_its_images_is_refused(trained, tmp_path):
+    payload = load_checkpoint(trained / "checkpoint.pt")
+    payload["obs_shape"] = [4, 8, 8]
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, payload)
+    with pytest.raises(CheckpointError, match="leave nothing of a 8x8 image"):
         load_policy(path)
 
 

@@ -15,7 +15,7 @@ import os
 import pickle
 import random
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -46,6 +46,35 @@ KEYS = (
 RESUMABLE_FIELDS = ("epochs", "out_dir", "resume", "progress", "tensorboard", "rollout")
 """TrainConfig fields that may differ between a checkpoint and the run that resumes it; every other
 field changes the result and must match."""
+KINDS: dict[str, type | tuple[type, ...]] = {
+    "config": dict,
+    "obs_shape": (list, tuple),
+    "act_dim": int,
+    "epoch": int,
+    "model": dict,
+    "pi_optimizer": dict,
+    "v_optimizer": dict,
+    "rng": dict,
+    "log_rows": list,
+}
+"""Type of each key's value in a checkpoint (``format`` and ``version`` are checked by value)."""
+RNG_KEYS = ("python", "torch", "sampler")
+"""Keys of a checkpoint's ``rng`` dict (see :func:`rng_state`)."""
+
+CheckpointUse = Literal["resume", "init_from", "load"]
+"""What a checkpoint is read for, which decides the fix an error suggests."""
+_FIXES: dict[CheckpointUse, tuple[str, str]] = {
+    "resume": (
+        "check --out-dir, or start a new run without --resume",
+        "Delete it (and --resume from an intact copy) or start a new run in another --out-dir",
+    ),
+    "init_from": ("check the path given to --init-from", "Warm-start from an intact checkpoint"),
+    "load": (
+        "check the path given to --checkpoint",
+        "Pass --checkpoint of an intact run of `python -m stack.policy.train`",
+    ),
+}
+"""Per use: the fix for a missing file, and for an unreadable one."""
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
@@ -74,23 +103,24 @@ def _reason(error: Exception) -> str:
     return f"{type(error).__name__}: {lines[0][:200]}" if lines else type(error).__name__
 
 
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read and validate a checkpoint written by :func:`save_checkpoint`.
+def load_checkpoint(path: Path, use: CheckpointUse = "resume") -> dict[str, Any]:
+    """Read and validate a checkpoint written by :func:`save_checkpoint`, to ``use`` it.
 
     Raises:
         CheckpointError: the file is missing, unreadable (truncated, corrupt, not a torch file), of
-            another format or version, or lacks keys; the message names the file and the fix.
+            another format or version, lacks keys or holds the wrong kind of value in one; the
+            message names the file and the fix for this ``use``.
     """
     path = Path(path)
+    missing_fix, unreadable_fix = _FIXES[use]
     if not path.is_file():
-        raise CheckpointError(f"no checkpoint at {path}; check the path, or start a new run without --resume")
+        raise CheckpointError(f"no checkpoint at {path}; {missing_fix}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises many types for a damaged file
         raise CheckpointError(
             f"checkpoint {path} cannot be read ({_reason(error)}); the file is truncated, "
-            "corrupt or not a checkpoint of this trainer. Delete it (and --resume from an intact copy) "
-            "or start a new run in another --out-dir"
+            f"corrupt or not a checkpoint of this trainer. {unreadable_fix}"
         ) from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
@@ -107,6 +137,18 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if missing:
         raise CheckpointError(
             f"checkpoint {path} lacks {missing}; it is damaged: retrain or use another copy"
+        )
+    wrong = [
+        f"{key} ({type(payload[key]).__name__})"
+        for key, kind in KINDS.items()
+        if not isinstance(payload[key], kind) or isinstance(payload[key], bool)
+    ]
+    if not wrong and any(key not in payload["rng"] for key in RNG_KEYS):
+        wrong = [f"rng (keys {sorted(payload['rng'])}, expected {list(RNG_KEYS)})"]
+    if wrong:
+        raise CheckpointError(
+            f"checkpoint {path} holds the wrong kind of value in {', '.join(wrong)}; it is damaged: "
+            "retrain or use another copy"
         )
     try:
         config_from_dict(payload["config"])
@@ -165,7 +207,12 @@ def check_compatible(payload: dict[str, Any], config: TrainConfig, path: Path) -
 def build_actor_critic(payload: dict[str, Any], path: Path) -> ActorCritic:
     """The checkpoint's :class:`ActorCritic` with its trained weights, in eval mode."""
     config = checkpoint_config(payload)
-    ac = ActorCritic(tuple(payload["obs_shape"]), int(payload["act_dim"]), config.net, seed=config.seed)
+    try:
+        ac = ActorCritic(tuple(payload["obs_shape"]), int(payload["act_dim"]), config.net, seed=config.seed)
+    except InvalidConfig as error:
+        raise CheckpointError(
+            f"checkpoint {path}: {error}; it is damaged: retrain or use another copy"
+        ) from None
     load_state(ac, payload["model"], path)
     return ac.eval()
 
@@ -180,7 +227,7 @@ def load_state(module: torch.nn.Module | torch.optim.Optimizer, state: dict[str,
             module.load_state_dict(state, strict=True)
         else:
             module.load_state_dict(state)
-    except (RuntimeError, ValueError, KeyError) as error:
+    except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as error:
         raise CheckpointError(
             f"checkpoint {path} does not fit this network ({error}); the network options differ from "
             "the run that wrote it: use the same --net.* options, or retrain"
@@ -246,4 +293,4 @@ def load_policy(path: Path) -> Policy:
         CheckpointError: as :func:`load_checkpoint`, or when the weights do not fit the stored config.
     """
     path = Path(path)
-    return Policy(build_actor_critic(load_checkpoint(path), path))
+    return Policy(build_actor_critic(load_checkpoint(path, "load"), path))

@@ -245,7 +245,7 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
         init_from = values.get("init_from")
         values["init_from"] = None if init_from is None else Path(init_from)
         return TrainConfig(**values)
-    except (KeyError, TypeError) as error:
+    except (KeyError, TypeError, ValueError) as error:  # ValueError: InvalidConfig among them
         raise InvalidConfig(f"stored training config does not fit TrainConfig: {error}") from error
 
 

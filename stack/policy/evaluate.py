@@ -36,7 +36,7 @@ from stack import cli
 from stack.drivers.interface import ArmDriver
 from stack.policy.checkpoint import Policy, build_actor_critic, checkpoint_config, load_checkpoint
 from stack.policy.config import ObsMode, RewardMode, TrainConfig
-from stack.policy.exceptions import CheckpointError, PolicyError
+from stack.policy.exceptions import CheckpointError, InvalidConfig, PolicyError
 from stack.policy.report import PAPER_TRIALS, eval_table, joint_angle_figure, write_gif
 from stack.policy.stats import wilson_interval
 
@@ -122,15 +122,15 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         if not self.trials or min(self.trials) < 1 or max(self.trials) > SEEDS_PER_TEST:
-            raise PolicyError(
+            raise InvalidConfig(
                 f"EvalConfig.trials = {self.trials!r}; give one or more counts in 1..{SEEDS_PER_TEST}"
             )
         if self.seed < 0:
-            raise PolicyError(f"EvalConfig.seed = {self.seed}; test seeds are >= 0")
+            raise InvalidConfig(f"EvalConfig.seed = {self.seed}; test seeds are >= 0")
         if not self.policy and not self.baselines:
-            raise PolicyError("nothing to evaluate: --no-policy needs --baselines")
+            raise InvalidConfig("nothing to evaluate: --no-policy needs --baselines")
         if self.max_episode_steps < 1 or self.torch_threads < 1 or self.gif_size < 16 or self.gif_fps <= 0:
-            raise PolicyError(
+            raise InvalidConfig(
                 f"EvalConfig: max_episode_steps = {self.max_episode_steps} (>= 1), torch_threads = "
                 f"{self.torch_threads} (>= 1), gif_size = {self.gif_size} (>= 16 px), gif_fps = "
                 f"{self.gif_fps} (> 0)"
@@ -516,7 +516,7 @@ def load_for_eval(path: Path) -> tuple[Policy, TrainConfig]:
             f"no checkpoint at {path}; {hint} pass --checkpoint runs/<run>/checkpoint.pt of a run of "
             "`python -m stack.policy.train`"
         )
-    payload = load_checkpoint(path)
+    payload = load_checkpoint(path, "load")
     return Policy(build_actor_critic(payload, path)), checkpoint_config(payload)
 
 

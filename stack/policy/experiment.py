@@ -127,7 +127,7 @@ class ExperimentConfig:
         if self.jobs < 1 or self.poll_s <= 0:
             problems.append(f"jobs = {self.jobs} (>= 1), poll_s = {self.poll_s} (> 0)")
         if problems:
-            raise PolicyError(f"ExperimentConfig: {'; '.join(problems)}")
+            raise InvalidConfig(f"ExperimentConfig: {'; '.join(problems)}")
 
     @property
     def total_epochs(self) -> int:

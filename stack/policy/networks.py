@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from stack.policy.config import NetworkConfig
-from stack.policy.exceptions import InvalidObservation
+from stack.policy.exceptions import InvalidConfig, InvalidObservation
 
 OBS_SHAPE: tuple[int, int, int] = (4, 84, 84)
 """Observation shape (channels, height, width) of the task, uint8."""
@@ -77,7 +77,14 @@ class CNNTrunk(nn.Module):
         layers += [nn.MaxPool2d(cfg.pool), nn.Flatten()]
         self.conv = nn.Sequential(*layers)
         with torch.no_grad():
-            flat = self.conv(torch.zeros(1, *obs_shape)).shape[1]
+            try:
+                flat = self.conv(torch.zeros(1, *obs_shape)).shape[1]
+            except RuntimeError as error:  # a kernel, stride or pool larger than what reaches it
+                raise InvalidConfig(
+                    f"NetworkConfig kernels {cfg.kernels}, strides {cfg.strides} and pool {cfg.pool} "
+                    f"leave nothing of a {'x'.join(map(str, obs_shape[1:]))} image "
+                    f"({str(error).splitlines()[0][:160]}); use smaller kernels, strides or pool"
+                ) from None
         self.fc = nn.Sequential(layer_init(nn.Linear(flat, cfg.hidden), gain, generator), nn.Tanh())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -564,9 +564,14 @@ def _findings(results: ExperimentResults, modes: Mapping[str, ModeSummary]) -> l
             lines.append(f"  The chosen run on the confirmation episodes: {c['successes']}/{c['trials']}.")
     sparse = modes.get("sparse")
     if sparse is not None and best_h is not None:
-        rate, low = sparse.pooled_wilson[0], best_h.pooled_wilson[1]
+        rate, low, high = sparse.pooled_wilson[0], best_h.pooled_wilson[1], best_h.pooled_wilson[2]
         if rate == 0.0 and best_h.pooled_wilson[0] == 0.0:
             lines.append("- Neither the hierarchical nor the sparse reward grasped in any test episode.")
+        elif rate > high:
+            lines.append(
+                f"- The sparse reward learns better here: its pooled rate {rate:.2f} lies above the "
+                f"{CONFIDENCE:.0%} interval of `{best_h.reward_mode}` ({_rate(best_h.pooled_wilson[1:])})."
+            )
         elif rate >= low:
             lines.append(
                 f"- The sparse reward learns as well here: its pooled rate {rate:.2f} lies within the "

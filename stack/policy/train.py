@@ -354,7 +354,7 @@ class Trainer:
             self._warm_start(Path(config.init_from))
 
     def _warm_start(self, path: Path) -> None:
-        payload = load_checkpoint(path)
+        payload = load_checkpoint(path, "init_from")
         stored = checkpoint_config(payload).net
         if stored != self.config.net:
             raise CheckpointError(
@@ -607,7 +607,7 @@ def train(config: TrainConfig, make_env: EnvFactory | None = None) -> TrainResul
 def load_trained(path: Path) -> ActorCritic:
     """The :class:`ActorCritic` of a checkpoint (for evaluation); see also ``load_policy``."""
     path = Path(path)
-    return build_actor_critic(load_checkpoint(path), path)
+    return build_actor_critic(load_checkpoint(path, "load"), path)
 
 
 def _preset_name(args: Sequence[str]) -> str:
