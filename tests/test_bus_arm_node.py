@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -127,6 +128,53 @@ def test_estop_holds_until_released_and_a_new_command_comes() -> None:
         assert wait_until(lambda: any(e["event"] == "estop" and not e["engaged"] for e in h.events))
         stream(h, HOME, 0.4)
         np.testing.assert_allclose(h.states[-1].positions, HOME, atol=1e-3)
+
+
+@dataclass
+class GatedArm(FakeArm):
+    """A FakeArm whose steps wait while ``gate`` is closed: the node's loop is busy in a step."""
+
+    gate: threading.Event = field(default_factory=threading.Event)
+
+    def __post_init__(self) -> None:
+        self.gate.set()
+
+    def step(self) -> None:
+        self.gate.wait(timeout=10.0)
+        super().step()
+
+
+def test_an_estop_released_and_engaged_while_the_loop_is_busy_stays_engaged() -> None:
+    """The release is the loop's to act on, after the engage that followed it was latched."""
+    driver = GatedArm()
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=1.0), driver) as h:
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(True))
+        assert wait_until(lambda: "estop" in h.holds())
+        driver.gate.clear()
+        time.sleep(0.1)  # the loop is now in a step
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(False))
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(True))
+        time.sleep(0.3)  # both arrive while it waits
+        driver.gate.set()
+        assert wait_until(lambda: len([e for e in h.events if e["event"] == "estop"]) >= 3)
+        engaged = [e["engaged"] for e in h.events if e["event"] == "estop"]
+        assert engaged[-1] is True and h.arm.estop.engaged
+        held = h.states[-1].positions.copy()
+        stream(h, GOAL, 0.3)
+        np.testing.assert_allclose(h.states[-1].positions, held, atol=1e-12)
+
+
+def test_a_malformed_estop_engages_the_stop() -> None:
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=1.0)) as h:
+        stream(h, GOAL, 0.2)
+        h.client.session.put(h.client.keys.estop, b"\x00\x01\x00\x00\x02")  # a Bool of 2
+        assert wait_until(lambda: "estop" in h.holds())
+        assert "malformed estop" in h.arm.estop.reason
+        held = h.states[-1].positions.copy()
+        stream(h, HOME, 0.3)
+        np.testing.assert_allclose(h.states[-1].positions, held, atol=1e-12)
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(False))
+        assert wait_until(lambda: not h.arm.estop.engaged)
 
 
 def test_an_invalid_command_holds_until_a_valid_one() -> None:
@@ -353,6 +401,39 @@ def test_lockstep_runs_a_task_driven_phase_within_the_step() -> None:
         assert wait_until(lambda: ended(h))
         assert ended(h)[-1]["driven"] == task.periods and ended(h)[-1]["steps"] == task.reach
         assert driver.time == pytest.approx((task.reach + task.periods) * driver.period)
+
+
+def test_lockstep_waits_idle_for_the_reset_after_an_episode() -> None:
+    """After the episode the loop blocks on its inbox (it spun a core at 100 % until the reset)."""
+    driver = RecordingArm()
+    task = FakeGrasp(driver, reach=2, periods=2)
+    with running_arm(ArmNodeConfig(clock=ClockMode.LOCKSTEP, watchdog=0.1), driver, task) as h:
+        reply = call(h.client.session, h.client.keys.srv_reset, {"seed": 0})
+        assert wait_until(lambda: h.states[-1].stamp == reply["stamp"])
+        for _ in range(task.reach):
+            count = len(h.states)
+            h.command(GOAL)
+            assert wait_until(functools.partial(more_than, h.states, count))
+        assert wait_until(lambda: ended(h))
+        time.sleep(0.3)  # past the watchdog
+        cpu = time.process_time()
+        time.sleep(1.0)
+        assert time.process_time() - cpu < 0.5  # this process's CPU over 1 s of waiting
+
+
+def test_a_stop_before_the_run_ends_it_at_once() -> None:
+    hub, _ = hub_and_peer()
+    arm = ArmNode(FakeArm(), ArmNodeConfig(period=0.02), hub)
+    try:
+        arm.stop()  # e.g. from a signal handler while the driver connects
+        started = time.monotonic()
+        arm.run(duration=30.0)
+        assert time.monotonic() - started < 15.0
+        started = time.monotonic()
+        arm.run(duration=0.3)  # a later run serves again, for its whole duration
+        assert time.monotonic() - started >= 0.3
+    finally:
+        arm.close()
 
 
 def test_realtime_a_phase_that_starts_under_the_estop_ends_without_moving_the_arm() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -123,3 +124,15 @@ def test_the_qp_ik_over_the_bus_drives_the_tcp_to_a_target(start_q: np.ndarray) 
         arm.close()
         ik.close()
         client.close()
+
+
+def test_a_stop_before_the_run_ends_it_at_once() -> None:
+    hub, _ = hub_and_peer()
+    with IkNode(IkQpController(IkConfig()), bus=hub) as ik:
+        ik.stop()
+        started = time.monotonic()
+        ik.run(duration=30.0)
+        assert time.monotonic() - started < 15.0
+        started = time.monotonic()
+        ik.run(duration=0.3)  # a later run serves again, for its whole duration
+        assert time.monotonic() - started >= 0.3

@@ -105,8 +105,13 @@ def test_read_before_open_and_bad_config(video: Path) -> None:
     assert CameraConfig(source="2").kind == "device" and CameraConfig(source="http://cam/x").kind == "url"
 
 
-@pytest.mark.parametrize("sigint_ignored", [False, True], ids=["plain", "started-with-sigint-ignored"])
-def test_publishes_frames_on_the_image_key(video: Path, sigint_ignored: bool) -> None:
+@pytest.mark.parametrize(
+    ("stop_signal", "sigint_ignored"),
+    [(signal.SIGINT, False), (signal.SIGINT, True), (signal.SIGTERM, False)],
+    ids=["sigint", "sigint-started-ignored", "sigterm"],
+)
+def test_publishes_frames_on_the_image_key(video: Path, stop_signal: int, sigint_ignored: bool) -> None:
+    """Both signals stop the node cleanly (exit 0), also where the shell started it with SIGINT ignored."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
@@ -131,7 +136,7 @@ def test_publishes_frames_on_the_image_key(video: Path, sigint_ignored: bool) ->
             assert enough.wait(timeout=20.0), "fewer frames than expected arrived"
             images = list(received[: 2 * FRAMES])
     finally:
-        publisher.send_signal(signal.SIGINT)
+        publisher.send_signal(stop_signal)
         _, log = publisher.communicate(timeout=10.0)
     assert publisher.returncode == 0, log
     assert all(image.data.shape == (84, 84, 3) and image.encoding == "rgb8" for image in images)

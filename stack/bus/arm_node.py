@@ -256,7 +256,7 @@ class ArmNode:
         self._frames: tuple[NDArray[np.uint8], NDArray[np.float32]] | None = None
         self._episode_stamp = 0.0
         self.node.subscribe(keys.cmd_joint, JOINT_COMMAND, self._on_command, on_error=self._on_bad_command)
-        self.node.subscribe(keys.estop, ESTOP, self._on_estop)
+        self.node.subscribe(keys.estop, ESTOP, self._on_estop, on_error=self._on_bad_estop)
         self.node.info = self.status
         self.node.serve(keys.srv_reset, lambda call: self._inbox.put(_Pending("reset", call)))
         self.node.serve(keys.srv_status, lambda call: self._inbox.put(_Pending("status", call)))
@@ -270,9 +270,16 @@ class ArmNode:
         self._inbox.put(_Pending("invalid", error))
 
     def _on_estop(self, sample: Received[bool]) -> None:
-        if sample.value:
-            self.estop.engage(f"estop from {sample.key}")  # effective at the next send, before the loop wakes
-        self._inbox.put(_Pending("estop", sample.value))
+        reason = f"estop from {sample.key}" if sample.value else None
+        if reason is not None:
+            self.estop.engage(reason)  # effective at the next send, before the loop wakes
+        self._inbox.put(_Pending("estop", reason))
+
+    def _on_bad_estop(self, key: str, error: MessageError) -> None:
+        # What a sender meant to say on the stop channel is unknown: stop, until a valid release.
+        reason = f"malformed estop on {key} ({error}); publish estop False to release"
+        self.estop.engage(reason)
+        self._inbox.put(_Pending("estop", reason))
 
     # Lifecycle ----------------------------------------------------------------------------------
 
@@ -310,15 +317,20 @@ class ArmNode:
     # The loop -----------------------------------------------------------------------------------
 
     def run(self, duration: float | None = None, max_steps: int | None = None) -> None:
-        """Serve until :meth:`stop`, ``duration`` [s] of wall time or ``max_steps`` control steps."""
+        """Serve until :meth:`stop`, ``duration`` [s] of wall time or ``max_steps`` control steps.
+
+        A :meth:`stop` that comes before or while the driver starts ends the run at once.
+        """
         self.start()
-        self._stop.clear()
         deadline = time.monotonic() + duration if duration is not None else float("inf")
         start_commands = self.commands
-        if self.config.clock is ClockMode.REALTIME:
-            self._run_realtime(deadline, max_steps)
-        else:
-            self._run_lockstep(deadline, max_steps, start_commands)
+        try:
+            if self.config.clock is ClockMode.REALTIME:
+                self._run_realtime(deadline, max_steps)
+            else:
+                self._run_lockstep(deadline, max_steps, start_commands)
+        finally:
+            self._stop.clear()  # for the next run
 
     def _run_realtime(self, deadline: float, max_steps: int | None) -> None:
         period = self.config.period
@@ -395,14 +407,15 @@ class ArmNode:
             try:
                 item = self._inbox.get(timeout=timeout)
             except queue.Empty:
-                if self.watchdog.expired and not self._episode_over:
-                    if self._command is not None and not self.estop.engaged:
-                        self._set_hold(
-                            HoldReason.WATCHDOG, f"no answer to the state for {self.config.watchdog} s"
-                        )
-                    # Republish, so that a node that restarted or lost a sample picks the loop up again.
-                    self._publish_state(republish=True)
-                    self.watchdog.feed()
+                if self.watchdog.expired:
+                    if not self._episode_over:
+                        if self._command is not None and not self.estop.engaged:
+                            self._set_hold(
+                                HoldReason.WATCHDOG, f"no answer to the state for {self.config.watchdog} s"
+                            )
+                        # Republish, so that a node that restarted or lost a sample picks the loop up.
+                        self._publish_state(republish=True)
+                    self.watchdog.feed()  # also after the episode: the next wait is a watchdog long
                 continue
             command = self._handle(item)
             if command is None or not self._accept(command):
@@ -443,15 +456,18 @@ class ArmNode:
             self._invalid = item.payload
             self._set_hold(HoldReason.INVALID_COMMAND, str(item.payload))
         elif item.kind == "estop":
-            self._on_estop_change(bool(item.payload))
+            self._on_estop_change(item.payload)
         elif item.kind == "reset":
             self._reset(item.payload)
         elif item.kind == "status":
             item.payload.reply(self.status())
         return None
 
-    def _on_estop_change(self, engaged: bool) -> None:
-        if engaged:
+    def _on_estop_change(self, reason: str | None) -> None:
+        """An estop message, in arrival order: engaged (its ``reason``) or released (None)."""
+        if reason is not None:
+            # Again: a release that arrived before this, and was handled only now, cleared the latch.
+            self.estop.engage(reason)
             self._set_hold(HoldReason.ESTOP, self.estop.reason)
             self.node.event("estop", engaged=True)
         elif self.estop.release():

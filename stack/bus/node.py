@@ -42,14 +42,17 @@ def configure_logging(level: str = "INFO") -> None:
 
 
 def stop_on_interrupt() -> None:
-    """Let SIGINT raise KeyboardInterrupt, a node's clean stop, even where the parent ignored it.
+    """Let SIGINT and SIGTERM raise KeyboardInterrupt, a node's clean stop, even where SIGINT was ignored.
 
-    A shell starts background jobs (``cmd &`` in a script) with SIGINT ignored and Python keeps
-    that, so such a node would not hear the launcher's SIGINT and be killed instead. For entry
-    points only (signal handlers belong to the main thread).
+    The clean stop deactivates and disconnects the driver. A shell starts background jobs
+    (``cmd &`` in a script) with SIGINT ignored and Python keeps that, so such a node would not
+    hear the launcher's SIGINT and be killed instead; SIGTERM (``kill``, systemd, ``docker stop``)
+    would end it without the clean stop. For entry points only (signal handlers belong to the main
+    thread).
     """
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

@@ -46,17 +46,22 @@ class WorkerNode(abc.ABC, Generic[T]):
         return True
 
     def run(self, duration: float | None = None, max_items: int | None = None) -> None:
-        """Process inputs until :meth:`stop`, ``duration`` [s], or ``max_items`` inputs."""
-        self._stop.clear()
+        """Process inputs until :meth:`stop`, ``duration`` [s], or ``max_items`` inputs.
+
+        A :meth:`stop` that comes before the run ends it at once.
+        """
         deadline = time.monotonic() + duration if duration is not None else float("inf")
         start = self.processed
-        while not self._stop.is_set():
-            if max_items is not None and self.processed - start >= max_items:
-                return
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return
-            self.step(min(remaining, 0.1))
+        try:
+            while not self._stop.is_set():
+                if max_items is not None and self.processed - start >= max_items:
+                    return
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return
+                self.step(min(remaining, 0.1))
+        finally:
+            self._stop.clear()  # for the next run
 
     def stop(self) -> None:
         """Make :meth:`run` return (from any thread)."""
