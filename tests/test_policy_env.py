@@ -1,5 +1,6 @@
 """The task environment: spaces and checker, determinism, bad actions, observation content, vector envs."""
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from stack.policy.env import (
 )
 from stack.policy.exceptions import InvalidConfig, PolicyError
 from stack.policy.vector import KeepInfo, make_vector_env
+from stack.sim_dart.config import RandomizationConfig
 
 
 @pytest.fixture(scope="module")
@@ -302,3 +304,20 @@ def test_vector_env_forked_from_a_process_that_has_rendered():
         [sys.executable, "-c", FORKED_VECTOR_ENV], env=env, capture_output=True, text=True, timeout=120
     )
     assert done.returncode == 0 and "forked ok" in done.stdout, done.stderr[-2000:]
+
+
+def test_watching_an_episode_does_not_change_its_image_noise():
+    """render() draws noise from a stream of its own; the frames a baseline sees stay the seed's."""
+    sim = dataclasses.replace(EnvConfig().sim, randomization=RandomizationConfig(noise=True))
+    env = ArmGraspEnv(EnvConfig(sim=sim), render_mode="rgb_array")
+    try:
+        frames = []
+        for watched in (False, True):
+            env.reset(seed=5)
+            if watched:
+                env.render()
+            frames.append(env.render_camera())
+        np.testing.assert_array_equal(frames[0].rgb, frames[1].rgb)
+        np.testing.assert_array_equal(frames[0].depth, frames[1].depth)
+    finally:
+        env.close()

@@ -4,6 +4,7 @@ end each episode where the same episode ends in one process."""
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -11,6 +12,8 @@ import pytest
 
 import stack
 from stack.bus import ik_node
+from stack.bus.launch import NodeProcess
+from stack.policy import launch
 from stack.policy.checkpoint import load_policy
 from stack.policy.config import TrainConfig
 from stack.policy.env import EnvConfig
@@ -108,3 +111,25 @@ def test_the_policy_node_refuses_a_damaged_checkpoint_in_one_line(tmp_path) -> N
     assert done.returncode == 2
     assert "cannot be read" in done.stderr and str(checkpoint) in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_a_loop_that_fails_half_way_through_its_start_leaves_no_node_running(tmp_path, monkeypatch):
+    sleeper = ["-c", "import time; time.sleep(60)"]
+    monkeypatch.setattr(
+        launch, "node_commands", lambda checkpoint: dict.fromkeys(("arm", "ik", "policy"), sleeper)
+    )
+    started: list[NodeProcess] = []
+    start = NodeProcess.start
+
+    def recorded_start(self: NodeProcess, *args: Any, **kwargs: Any) -> NodeProcess:
+        started.append(self)
+        return start(self, *args, **kwargs)
+
+    def no_bus(*args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("the bus session could not open")
+
+    monkeypatch.setattr(NodeProcess, "start", recorded_start)
+    monkeypatch.setattr(launch, "Node", no_bus)
+    with pytest.raises(RuntimeError, match="could not open"):
+        ClosedLoop(tmp_path / "policy.pt", tmp_path)
+    assert len(started) == 3 and not any(process.running() for process in started)

@@ -14,7 +14,7 @@ import point_env
 import pytest
 
 from stack.policy.exceptions import InvalidConfig, PolicyError
-from stack.policy.vector import InlineVectorEnv, make_vector_env
+from stack.policy.vector import _PIPE, InlineVectorEnv, make_vector_env
 
 POINT = "point_env:PointTarget-v0"
 STEPS = 60
@@ -308,5 +308,20 @@ def test_a_call_that_raises_names_its_env_and_the_envs_go_on():
         envs.reset(seed=0)
         obs, *_ = envs.step(np.zeros((2, 3), np.float32))
         assert obs.shape == (2, 4, point_env.SIZE, point_env.SIZE)
+    finally:
+        envs.close()
+
+
+def test_a_worker_whose_pipe_closes_ends_quietly():
+    """The parent's end of the pipe goes away while the worker waits on it: exit 0, no traceback."""
+    envs = InlineVectorEnv([make_point] * 2)
+    worker = envs._workers[0]
+    try:
+        worker.head[0] = _PIPE  # the next command comes on the pipe
+        worker.channel.go.release()
+        time.sleep(0.2)
+        worker.pipe.close()
+        worker.process.join(10)
+        assert worker.process.exitcode == 0
     finally:
         envs.close()

@@ -330,6 +330,7 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         self.sim = SimDriver(config=self.config.sim, camera_name=self.config.camera)
         self._start_near = self.config.start_near_probability
         self._frame_rng = np.random.default_rng(0)
+        self._render_rng = np.random.default_rng(0)
         self.episode_seed = 0
         self._steps = 0
         self._done = True
@@ -357,10 +358,13 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
             self.sim.connect()
             self.sim.activate()
         self.episode_seed = int(self.np_random.integers(2**31))
-        placement_seed, frame_seed, start_seed = np.random.SeedSequence(self.episode_seed).spawn(3)
+        # render() draws from its own stream, so that watching an episode does not change it.
+        streams = np.random.SeedSequence(self.episode_seed).spawn(4)
+        placement_seed, frame_seed, start_seed, render_seed = streams
         offset = _start_offset(np.random.default_rng(start_seed), self._start_near)
         self.sim.reset(int(placement_seed.generate_state(1)[0]), start_offset=offset)
         self._frame_rng = np.random.default_rng(frame_seed)
+        self._render_rng = np.random.default_rng(render_seed)
         # A warm-started QP solver carries the last episode into this one (at 1e-14 rad); a fresh
         # one makes the episode a function of its seed alone.
         self.ik.backend = make_backend(self.ik.config.backend, self.ik.config)
@@ -489,13 +493,15 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
 
     # Cameras ----------------------------------------------------------------------------------------
 
-    def render_camera(self, camera: str | None = None, size: int | None = None) -> CameraFrame:
+    def render_camera(
+        self, camera: str | None = None, size: int | None = None, *, rng: np.random.Generator | None = None
+    ) -> CameraFrame:
         """A frame of ``camera``, ``size`` x ``size`` px (default: the camera's own size).
 
         ``camera`` is ``scene`` or ``wrist``, by default the observation's. For pixel-based
         baselines and evaluation: the frame carries the camera model a localiser needs, and nothing
         of the simulator's state. Image noise, when randomisation turns it on, comes from the
-        episode's seed.
+        episode's seed (or from ``rng``).
 
         Raises:
             InvalidConfig: for an unknown camera or a non-positive size.
@@ -513,14 +519,15 @@ class ArmGraspEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         if size is not None:
             model = model.scaled(size, size)
         rgb, depth = self.sim.renderer.render(model)
-        rgb, depth = add_noise(rgb, depth, self.config.sim.randomization, self._frame_rng)
+        noise_rng = self._frame_rng if rng is None else rng
+        rgb, depth = add_noise(rgb, depth, self.config.sim.randomization, noise_rng)
         return CameraFrame(rgb, depth, perception_camera(model))
 
     def render(self) -> NDArray[np.uint8] | None:
         """In ``rgb_array`` mode the scene camera's colour frame (render_size, render_size, 3) uint8."""
         if self.render_mode is None:
             return None
-        return self.render_camera("scene", self.config.render_size).rgb
+        return self.render_camera("scene", self.config.render_size, rng=self._render_rng).rgb
 
     def close(self) -> None:
         """Release the simulator and its GL context."""

@@ -50,15 +50,19 @@ class ClosedLoop:
         commands = node_commands(checkpoint)
         self.logs = logs
         self.processes: dict[str, NodeProcess] = {}
-        for index, (name, argv) in enumerate(commands.items()):
-            argv = [*argv, "--namespace", namespace, "--listen", endpoints[index]]
-            for endpoint in endpoints[:index]:
-                argv += ["--connect", endpoint]
-            self.processes[name] = NodeProcess(name, argv, logs / f"{name}.log").start()
-        self.client = Node("launcher", BusConfig(connect=tuple(endpoints), namespace=namespace))
         self.ended: dict[int, dict[str, Any]] = {}
         self._condition = threading.Condition()
-        self.client.subscribe(self.client.keys.events, EVENT, self._on_event)
+        try:
+            for index, (name, argv) in enumerate(commands.items()):
+                argv = [*argv, "--namespace", namespace, "--listen", endpoints[index]]
+                for endpoint in endpoints[:index]:
+                    argv += ["--connect", endpoint]
+                self.processes[name] = NodeProcess(name, argv, logs / f"{name}.log").start()
+            self.client = Node("launcher", BusConfig(connect=tuple(endpoints), namespace=namespace))
+            self.client.subscribe(self.client.keys.events, EVENT, self._on_event)
+        except BaseException:  # Ctrl-C or a failure half-way: no node process is left behind
+            self._stop_nodes()
+            raise
 
     def _on_event(self, sample: Any) -> None:
         event = sample.value
@@ -94,9 +98,12 @@ class ClosedLoop:
             return self.ended[number]
 
     def close(self) -> None:
+        self._stop_nodes()
+        self.client.close()
+
+    def _stop_nodes(self) -> None:
         for process in reversed(self.processes.values()):
             process.stop(timeout=5)
-        self.client.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -247,10 +247,10 @@ def _worker(
                 head[1] = _ON_PIPE
                 channel.done.release()
                 pipe.send_bytes(answer)
+    except (KeyboardInterrupt, EOFError, OSError):  # the parent has gone, or stops us: nobody to tell
+        pass
     except Exception as error:  # The env could not be made: say why, then stop.
         pipe.send(("error", (repr(error), traceback.format_exc())))
-    except (KeyboardInterrupt, EOFError, OSError):
-        pass
     finally:
         if env is not None:
             env.close()
