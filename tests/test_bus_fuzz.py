@@ -2,7 +2,8 @@
 
 Thousands of malformed, truncated, wrong-type, NaN and out-of-range samples go out over real Zenoh
 sessions; each node must drop and count exactly those it receives, and the episode must end exactly
-as the same episode run in one process.
+as the same episode run in one process. The estop key is not among them: a malformed estop engages
+the stop, as it must (tests/test_bus_arm_node.py).
 """
 
 from __future__ import annotations
@@ -124,7 +125,6 @@ def test_fuzz_on_every_input_key_is_dropped_counted_and_the_episode_is_unchanged
         thread.start()
     targets: dict[str, tuple[str, Node]] = {
         keys.cmd_joint: ("joint_command", arm.node),
-        keys.estop: ("estop", arm.node),
         keys.joint_states: ("joint_state", ik.node),
         keys.cmd_cartesian: ("cartesian", ik.node),
         keys.cmd_gripper: ("gripper", ik.node),
@@ -175,7 +175,7 @@ def test_fuzz_on_every_input_key_is_dropped_counted_and_the_episode_is_unchanged
         # The bus-level view agrees: each node's status service reports its counters.
         status = call(fuzzer.session, keys.node_status("ik"))
         assert status["drops"][keys.cmd_cartesian] == ik.node.drops.snapshot()[keys.cmd_cartesian]
-        assert len(plan) == 7 * PER_KEY
+        assert len(plan) == len(targets) * PER_KEY
     finally:
         arm.stop()
         ik.stop()

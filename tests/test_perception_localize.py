@@ -288,3 +288,21 @@ def test_for_color_wraps_red_and_refuses_grey() -> None:
     assert TargetConfig.for_color((30, 200, 40), hue_width=5).hue_ranges == ((57, 67),)
     with pytest.raises(PerceptionError, match="nearly grey"):
         TargetConfig.for_color(GREY)
+
+
+def test_a_camera_that_is_not_a_perception_camera_model_is_refused_with_what_to_pass() -> None:
+    from stack.sim_dart.camera import CameraModel as SimCameraModel
+
+    camera = scene_camera("front", 64)
+    rgb, depth = render(camera, np.array([0.6, 0.0, CUBE / 2]))
+    c = camera
+    sim_camera = SimCameraModel(c.width, c.height, c.fx, c.fy, c.cx, c.cy, 0.05, 5.0, c.world_from_camera)
+    with pytest.raises(
+        PerceptionError,
+        match=r"camera must be a stack\.perception\.CameraModel, got stack\.sim_dart\.camera\.CameraModel; "
+        r"build one .*CameraModel\(c\.width, c\.height, c\.fx, c\.fy, c\.cx, c\.cy, c\.world_from_camera\)",
+    ):
+        TargetLocalizer().detect(rgb, depth, sim_camera)  # type: ignore[arg-type]
+    # What the message says to build works.
+    rebuilt = CameraModel(c.width, c.height, c.fx, c.fy, c.cx, c.cy, sim_camera.world_from_camera)
+    assert TargetLocalizer().detect(rgb, depth, rebuilt).estimate is not None

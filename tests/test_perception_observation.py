@@ -219,3 +219,33 @@ def test_perception_imports_no_simulator_bus_or_learning_library() -> None:
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"
+
+
+def test_missing_readings_are_left_out_of_the_resize_average() -> None:
+    valid_only = depth_to_uint8(np.full((168, 168), 1.1, np.float32), (NEAR, FAR), 84)
+    for hole in (0.0, np.nan, np.inf, -1.0):
+        depth = np.full((168, 168), 1.1, dtype=np.float32)
+        depth[0::2, 0::2] = hole  # one reading in four missing: every 2x2 block keeps three
+        np.testing.assert_array_equal(depth_to_uint8(depth, (NEAR, FAR), 84, missing=255), valid_only)
+    # A block with fewer than half its readings is missing; one with half is their mean.
+    depth = np.full((168, 168), 1.1, dtype=np.float32)
+    depth[0:2, 0:2] = [[np.nan, np.nan], [np.nan, 1.1]]
+    depth[0:2, 2:4] = [[np.nan, np.nan], [0.2, 2.0]]
+    out = depth_to_uint8(depth, (NEAR, FAR), 84, missing=7)
+    assert out[0, 0] == 7 and out[0, 1] == 128
+    np.testing.assert_array_equal(out[1:], valid_only[1:])
+
+
+def test_frames_with_every_reading_resize_as_a_plain_area_average() -> None:
+    _, depth = frames(4, 168, 120)
+    scaled = np.clip((depth - NEAR) * np.float32(255.0 / (FAR - NEAR)), 0, 255)
+    expected = (cv2.resize(scaled, (84, 84), interpolation=cv2.INTER_AREA) + 0.5).astype(np.uint8)
+    np.testing.assert_array_equal(depth_to_uint8(depth, (NEAR, FAR), 84), expected)
+
+
+@pytest.mark.parametrize("mode", sorted(PROCESSORS))
+@pytest.mark.parametrize("shape", [(0, 84, 3), (84, 0, 3), (0, 0, 3)])
+def test_empty_frames_are_refused_with_their_shape(mode: str, shape: tuple[int, int, int]) -> None:
+    processor = make_processor(PerceptionConfig(mode=mode))
+    with pytest.raises(PerceptionError, match=rf"rgb is empty, shape \({shape[0]}, {shape[1]}, 3\).*one row"):
+        processor.reset(np.zeros(shape, np.uint8), np.zeros(shape[:2], np.float32))

@@ -12,6 +12,7 @@ from stack.sim_dart.camera import CameraModel, look_at
 from stack.sim_dart.config import LightConfig, RandomizationConfig, RendererConfig, SimConfig
 from stack.sim_dart.driver import SimDriver
 from stack.sim_dart.exceptions import RendererError
+from stack.sim_dart.gl_context import GLContext
 from stack.sim_dart.reach import TcpIk, down_rotation
 from stack.sim_dart.renderer import Renderer
 
@@ -342,3 +343,35 @@ def test_a_shape_the_renderer_cannot_draw_is_named() -> None:
     skeleton = shape_skeleton("odd", dart.dynamics.PlaneShape(np.array([0.0, 0.0, 1.0]), 0.0), 0.0)
     with pytest.raises(RendererError, match=r"odd_shape.*PlaneShape"):
         Renderer([skeleton])
+
+
+def test_a_renderer_that_fails_to_build_releases_its_context(monkeypatch: pytest.MonkeyPatch) -> None:
+    from stack.sim_dart import renderer as renderer_module
+
+    created = []
+    create_context = renderer_module.create_context
+
+    def recording_create_context(backend: str | None = None) -> GLContext:
+        created.append(create_context(backend))
+        return created[-1]
+
+    monkeypatch.setattr(renderer_module, "create_context", recording_create_context)
+    for _ in range(2):
+        with pytest.raises(RendererError, match="no visual shapes"):
+            Renderer([dart.dynamics.Skeleton("empty")])
+    assert len(created) == 2
+    assert all(context.closed for context in created), "a failed build leaked its GL context"
+
+
+def test_drawing_after_close_says_the_renderer_is_closed() -> None:
+    skeleton = shape_skeleton("block", dart.dynamics.BoxShape(np.full(3, 0.1)), 0.0)
+    renderer = Renderer([skeleton])
+    camera = CameraModel.from_fov(32, 32, 0.8, look_at((0.0, -1.0, 0.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
+    assert renderer.render(camera)[0].shape == (32, 32, 3)
+    renderer.close()
+    renderer.close()  # closing twice is harmless
+    assert renderer.context.closed
+    with pytest.raises(RendererError, match=r"renderer is closed.*create a new Renderer"):
+        renderer.render(camera)
+    with pytest.raises(RendererError, match="renderer is closed"):
+        renderer.set_light(LightConfig())

@@ -116,3 +116,23 @@ def test_a_step_advances_the_control_period_in_whole_physics_steps() -> None:
         for _ in range(5):
             sim.step()
         assert sim.read_state().stamp == pytest.approx(5 * sim.control_period)
+
+
+def test_bad_seeds_and_start_offsets_are_refused_and_change_nothing(driver: SimDriver) -> None:
+    with pytest.raises(SimConfigError, match=r"SimDriver seed must be an integer >= 0, got -1"):
+        SimDriver(seed=-1)
+    driver.reset(6)
+    pose = driver.object_pose()
+    for seed in (-1, 1.7, "3"):
+        with pytest.raises(SimConfigError, match="reset seed must be an integer >= 0"):
+            driver.reset(seed)  # type: ignore[arg-type]
+    for offset in ([np.nan, 0.0, 0.0], np.zeros(2), [0.0, np.inf, 0.0], "up"):
+        with pytest.raises(
+            SimConfigError, match=r"start_offset must be 3 finite values.*None to start from home"
+        ):
+            driver.reset(0, start_offset=offset)  # type: ignore[arg-type]
+    assert driver.episode_seed == 6
+    np.testing.assert_array_equal(driver.object_pose(), pose)
+    # numpy integers are seeds too.
+    driver.reset(np.int64(6))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(driver.object_pose(), pose)

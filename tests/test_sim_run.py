@@ -3,6 +3,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from stack.sim_dart import run
@@ -37,3 +38,19 @@ def test_wrist_camera_and_randomisation_run_too(tmp_path: Path) -> None:
     png = tmp_path / "wrist.png"
     assert run.main(["--local", "--seed", "3", "--camera", "wrist", "--randomize", "--png", str(png)]) == 0
     assert Image.open(png).size == (5 * 84, 84)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--size", "0"], "--size: the image size [px] must be at least 1, got 0"),
+        (["--size", "big"], "--size: the image size [px] must be an integer"),
+        (["--seed", "-1"], "--seed: the seed must be at least 0, got -1"),
+        (["--seed", "1.5"], "--seed: the seed must be an integer"),
+    ],
+)
+def test_bad_seed_and_size_are_usage_errors(argv: list[str], message: str, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        run.parse_args(["--local", *argv])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from stack.drivers.interface import JointCommand
-from stack.sim_dart.config import OBJECT_PRESETS, SimConfig
+from stack.sim_dart.config import OBJECT_PRESETS, PhysicsConfig, SimConfig
 from stack.sim_dart.driver import SimDriver
 from stack.sim_dart.reach import TcpIk
 from stack.sim_dart.scripted import GraspConfig, scripted_grasp
@@ -72,4 +72,19 @@ def test_other_objects_are_grasped_too(ik: TcpIk, name: str) -> None:
     with SimDriver(config=SimConfig(object=OBJECT_PRESETS[name]), seed=21) as sim:
         sim.activate()
         report = scripted_grasp(sim, GraspConfig(hold_time=0.5), ik=ik)
+    assert report.success, report.summary()
+
+
+def test_phases_last_their_times_when_the_period_rounds_to_whole_physics_steps(ik: TcpIk) -> None:
+    # 20 ms in 6 ms physics steps: each step() simulates 3 steps, 18 ms.
+    physics = PhysicsConfig(time_step=0.006, control_period=0.02)
+    with SimDriver(config=SimConfig(physics=physics), seed=0) as sim:
+        sim.activate()
+        assert sim.control_period == pytest.approx(0.018)
+        config = GraspConfig(close_time=0.5, hold_time=1.0)
+        report = scripted_grasp(sim, config, ik=ik)
+    times = {phase.name: phase.time for phase in report.phases}
+    half_step = sim.control_period / 2
+    assert times["close"] - times["descend"] == pytest.approx(config.close_time, abs=half_step)
+    assert times["hold"] - times["lift"] == pytest.approx(config.hold_time, abs=half_step)
     assert report.success, report.summary()

@@ -194,3 +194,76 @@ def test_bad_configurations_are_refused_with_the_fix() -> None:
         PhysicsConfig(time_step=0.05)
     with pytest.raises(SimConfigError, match="reach"):
         ArmWorld(SimConfig(home_tcp=(2.0, 0.0, 0.3)))
+
+
+def test_joint_angles_outside_the_dh_ranges_are_refused_by_name() -> None:
+    with pytest.raises(SimConfigError, match=r"home_positions: joint_1 = 3\.5 rad is outside its range"):
+        ArmWorld(SimConfig(home_positions=(3.5, 0.0, 0.0, 0.0, 0.0, 0.0)))
+
+
+def test_reset_refuses_positions_outside_the_joint_ranges_and_changes_nothing(world: ArmWorld) -> None:
+    before = world.reset(seed=0)
+    q = before.positions.copy()
+    q[3] = JOINT_LIMITS[3] + 0.01
+    with pytest.raises(
+        SimConfigError, match=r"reset positions: joint_4 = .* outside its range.*JOINT_LIMITS"
+    ):
+        world.reset(positions=q)
+    np.testing.assert_array_equal(world.joint_positions(), before.positions)
+    with pytest.raises(SimConfigError, match="6 finite joint angles"):
+        world.reset(positions=np.full(6, np.nan))
+    q[3] = JOINT_LIMITS[3]  # the limit itself lies in the range
+    np.testing.assert_allclose(world.reset(positions=q).positions, q)
+
+
+def test_unseeded_resets_follow_the_worlds_own_sequence(world: ArmWorld) -> None:
+    def placements(w: ArmWorld) -> list[tuple[np.ndarray, int]]:
+        out = []
+        for _ in range(3):
+            pose = w.reset().object_pose
+            out.append((pose, w.placement_seed))
+        return out
+
+    first, second = placements(ArmWorld()), placements(ArmWorld())
+    for (pose_a, seed_a), (pose_b, seed_b) in zip(first, second, strict=True):
+        np.testing.assert_array_equal(pose_a, pose_b)
+        assert seed_a == seed_b
+        # The seed drawn is reported and gives the placement back.
+        np.testing.assert_array_equal(world.reset(seed=seed_a).object_pose, pose_a)
+    assert len({pose[0, 3] for pose, _ in first}) == 3, "the sequence advances with each reset"
+    # Seeded resets are the seed's alone, whatever unseeded ones came before.
+    np.testing.assert_array_equal(world.reset(seed=7).object_pose, ArmWorld().reset(seed=7).object_pose)
+    with pytest.raises(SimConfigError, match="integer >= 0"):
+        world.reset(seed=-1)
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda: PhysicsConfig(time_step=NAN), "time_step"),
+        (lambda: PhysicsConfig(control_period=NAN), "control_period must be a finite"),
+        (lambda: PhysicsConfig(control_period=float("inf")), "control_period must be a finite"),
+        (lambda: PhysicsConfig(arm_gain=NAN), "servo gains must be finite"),
+        (lambda: PhysicsConfig(finger_gain=NAN), "servo gains must be finite"),
+        (lambda: PhysicsConfig(finger_centring_gain=NAN), "servo gains must be finite"),
+        (lambda: PhysicsConfig(arm_gain=float("inf")), "servo gains must be finite"),
+        (lambda: PhysicsConfig(finger_friction=NAN), "finger_friction must be a finite"),
+        (lambda: PhysicsConfig(table_friction=-1.0), "table_friction must be a finite"),
+        (lambda: PhysicsConfig(gravity=(0.0, 0.0, NAN)), "gravity must be 3 finite"),
+        (lambda: PhysicsConfig(frame_mass=NAN), "frame_mass must be finite"),
+        (lambda: ObjectConfig(mass=NAN), "size .* and mass must be finite"),
+        (lambda: ObjectConfig(size=(NAN, 0.04, 0.04)), "size .* and mass must be finite"),
+        (lambda: ObjectConfig(size=(0.04, 0.04, float("inf"))), "size .* and mass must be finite"),
+        (lambda: ObjectConfig(friction=NAN), "object friction must be a finite"),
+        (lambda: ObjectConfig(yaw_range=NAN), "margin and yaw_range must be finite"),
+        (lambda: ObjectConfig(margin=NAN), "margin and yaw_range must be finite"),
+        (lambda: SimConfig(home_tcp=(0.6, NAN, 0.3)), "home_tcp must be 3 finite"),
+        (lambda: SimConfig(home_yaw=NAN), "home_yaw must be a finite"),
+    ],
+)
+def test_nan_and_infinite_settings_are_refused(make, message: str) -> None:
+    with pytest.raises(SimConfigError, match=message):
+        make()

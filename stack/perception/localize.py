@@ -123,9 +123,17 @@ class TargetLocalizer:
         ``camera`` must image H x W pixels (use ``camera.scaled(W, H)`` for a resized frame).
 
         Raises:
-            PerceptionError: for frames of the wrong type, shape or dtype, or a mismatched camera.
+            PerceptionError: for frames of the wrong type, shape or dtype, a camera that is not a
+                ``stack.perception.CameraModel``, or a mismatched camera.
 
         """
+        if not isinstance(camera, CameraModel):
+            kind = type(camera)
+            raise PerceptionError(
+                f"camera must be a stack.perception.CameraModel, got {kind.__module__}.{kind.__qualname__}; "
+                "build one from its intrinsics and OpenCV-convention pose: CameraModel(c.width, c.height, "
+                "c.fx, c.fy, c.cx, c.cy, c.world_from_camera) (the simulator's driver.camera() is one such c)"
+            )
         rgb = check_color(rgb)
         depth = check_depth(depth, rgb.shape[:2])
         if (camera.width, camera.height) != (rgb.shape[1], rgb.shape[0]):

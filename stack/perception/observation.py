@@ -9,7 +9,7 @@ Two processors, chosen by name through ``PROCESSORS``:
 
 Frames in: colour (H, W, 3) uint8 and depth (H, W) float [m] (z-depth; 0, inf or NaN mean no reading),
 from any source. Frames already at the observation size are not resized; others are resized with
-``cv2.INTER_AREA``.
+``cv2.INTER_AREA`` (depth over its valid readings only, see ``depth_to_uint8``).
 """
 
 from __future__ import annotations
@@ -37,6 +37,10 @@ def check_color(rgb: object, name: str = "rgb") -> NDArray[np.uint8]:
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise PerceptionError(
             f"{name} must have shape (H, W, 3), got {rgb.shape}; drop an alpha channel with {name}[..., :3]"
+        )
+    if rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise PerceptionError(
+            f"{name} is empty, shape {rgb.shape}; pass a frame with at least one row and one column"
         )
     if rgb.dtype != np.uint8:
         raise PerceptionError(
@@ -90,7 +94,10 @@ def depth_to_uint8(
     """Depth (H, W) [m] mapped linearly from ``depth_range`` (near, far) onto 0..255, shape (size, size).
 
     Values beyond the range clip to 0 or 255; pixels without a reading (0, negative, inf, NaN) get
-    ``missing`` before resizing, so no reading is ever averaged into a made-up depth.
+    ``missing``. A frame of another size is resized with ``INTER_AREA`` over the readings only: each
+    output pixel is the mean of the valid readings it covers, or ``missing`` where fewer than half
+    of what it covers has a reading, so a missing reading is never averaged into a made-up depth.
+    (A frame with every reading, the simulator's, resizes exactly as a plain ``INTER_AREA`` does.)
     """
     near, far = depth_range
     scale = 255.0 / (far - near)
@@ -99,10 +106,27 @@ def depth_to_uint8(
     np.clip(scaled, 0.0, 255.0, out=scaled)
     # NaN compares false, so this one test catches NaN, inf, 0 and negative readings.
     with np.errstate(invalid="ignore"):
-        scaled[~((depth > 0.0) & (depth < np.inf))] = missing
-    scaled = resize(scaled, size)
+        invalid = ~((depth > 0.0) & (depth < np.inf))
+    if (scaled.shape[0] == size and scaled.shape[1] == size) or not invalid.any():
+        scaled[invalid] = missing
+        scaled = resize(scaled, size)
+    else:
+        scaled = _resize_valid(scaled, invalid, size, missing)
     scaled += 0.5
     return scaled.astype(np.uint8)
+
+
+def _resize_valid(
+    scaled: NDArray[np.float32], invalid: NDArray[np.bool_], size: int, missing: int
+) -> NDArray[np.float32]:
+    """``scaled`` resized by the area mean of its valid pixels; ``missing`` where under half are valid."""
+    scaled[invalid] = 0.0  # NaN times a zero weight would stay NaN
+    fraction = resize((~invalid).astype(np.float32), size)
+    total = resize(scaled, size)
+    mean = np.full_like(total, float(missing))
+    enough = fraction >= 0.5
+    np.divide(total, fraction, out=mean, where=enough)
+    return np.minimum(mean, 255.0, out=mean)
 
 
 class FrameStack:

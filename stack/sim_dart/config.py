@@ -14,6 +14,14 @@ MAX_GRASP_WIDTH = 0.08
 """Widest object the gripper takes [m]: the fingers open to 9 cm, with 1 cm to spare."""
 
 
+def _finite(value: object) -> bool:
+    """Whether ``value`` is a finite real number (NaN passes ``x <= 0`` checks, so every check asks this)."""
+    try:
+        return math.isfinite(value)  # type: ignore[arg-type]
+    except TypeError:
+        return False
+
+
 @dataclass(frozen=True)
 class PhysicsConfig:
     """DART's integration and the joint servos."""
@@ -45,14 +53,36 @@ class PhysicsConfig:
     """Mass given to the URDF's massless frames (flange, tcp, wrist_camera) [kg]."""
 
     def __post_init__(self) -> None:
-        if not 1e-4 <= self.time_step <= 0.01:
+        if not (_finite(self.time_step) and 1e-4 <= self.time_step <= 0.01):
             raise SimConfigError(f"time_step must lie in [0.1, 10] ms, got {self.time_step} s")
+        if not _finite(self.control_period):
+            raise SimConfigError(
+                f"control_period must be a finite time [s] of at least time_step, got {self.control_period}"
+            )
         if self.control_period < self.time_step:
             raise SimConfigError(
                 f"control_period ({self.control_period} s) is shorter than time_step ({self.time_step} s)"
             )
-        if self.arm_gain <= 0 or self.finger_gain <= 0 or self.finger_centring_gain < 0:
-            raise SimConfigError("servo gains must be positive [1/s]")
+        gains = (self.arm_gain, self.finger_gain, self.finger_centring_gain)
+        if (
+            not all(map(_finite, gains))
+            or self.arm_gain <= 0
+            or self.finger_gain <= 0
+            or self.finger_centring_gain < 0
+        ):
+            raise SimConfigError(
+                "servo gains must be finite and positive [1/s] (finger_centring_gain >= 0), got "
+                f"arm_gain={self.arm_gain}, finger_gain={self.finger_gain}, "
+                f"finger_centring_gain={self.finger_centring_gain}"
+            )
+        for name in ("finger_friction", "table_friction"):
+            value = getattr(self, name)
+            if not (_finite(value) and value >= 0):
+                raise SimConfigError(f"{name} must be a finite friction coefficient >= 0, got {value}")
+        if len(self.gravity) != 3 or not all(map(_finite, self.gravity)):
+            raise SimConfigError(f"gravity must be 3 finite values [m/s^2], got {self.gravity}")
+        if not (_finite(self.frame_mass) and self.frame_mass > 0):
+            raise SimConfigError(f"frame_mass must be finite and positive [kg], got {self.frame_mass}")
 
     @property
     def steps_per_control(self) -> int:
@@ -88,17 +118,26 @@ class ObjectConfig:
     (the arm's reach is marginal at the box's far corners)."""
 
     def __post_init__(self) -> None:
-        if len(self.size) != 3 or min(self.size) <= 0 or self.mass <= 0:
+        if (
+            len(self.size) != 3
+            or not all(map(_finite, (*self.size, self.mass)))
+            or min(self.size) <= 0
+            or self.mass <= 0
+        ):
             raise SimConfigError(
-                f"object size (3 values) and mass must be positive, got {self.size}, {self.mass}"
+                f"object size (3 values) and mass must be finite and positive, got {self.size}, {self.mass}"
             )
         if max(self.size[:2]) >= MAX_GRASP_WIDTH:
             raise SimConfigError(
                 f"object width {max(self.size[:2])} m does not fit between the open fingers "
                 f"(at most {MAX_GRASP_WIDTH} m)"
             )
-        if self.margin < 0 or self.yaw_range < 0:
-            raise SimConfigError("object margin and yaw_range must be >= 0")
+        if not (_finite(self.friction) and self.friction >= 0):
+            raise SimConfigError(f"object friction must be a finite coefficient >= 0, got {self.friction}")
+        if not (_finite(self.margin) and _finite(self.yaw_range)) or self.margin < 0 or self.yaw_range < 0:
+            raise SimConfigError(
+                f"object margin and yaw_range must be finite and >= 0, got {self.margin}, {self.yaw_range}"
+            )
 
 
 OBJECT_PRESETS: dict[str, ObjectConfig] = {
@@ -241,3 +280,9 @@ class SimConfig:
     scene camera, beside the table, looks into the gap between them."""
     home_positions: tuple[float, ...] | None = None
     """Arm joint positions at reset [rad], shape (6,); None solves them from ``home_tcp``."""
+
+    def __post_init__(self) -> None:
+        if len(self.home_tcp) != 3 or not all(map(_finite, self.home_tcp)):
+            raise SimConfigError(f"home_tcp must be 3 finite coordinates [m], got {self.home_tcp}")
+        if not _finite(self.home_yaw):
+            raise SimConfigError(f"home_yaw must be a finite angle [rad], got {self.home_yaw}")

@@ -22,7 +22,7 @@ from stack.sim_dart.config import RGBA, SimConfig
 from stack.sim_dart.exceptions import SimConfigError
 from stack.sim_dart.randomization import DomainSample, add_noise, sample_domain
 from stack.sim_dart.renderer import Renderer
-from stack.sim_dart.world import ArmWorld, Contact, SimState, object_height
+from stack.sim_dart.world import ArmWorld, Contact, SimState, check_seed, object_height
 
 START_INSET = 0.01
 """Distance a start away from home keeps from the workspace box's faces [m]."""
@@ -43,6 +43,20 @@ def wrist_camera(config: SimConfig, world_from_camera: NDArray[np.float64]) -> C
     )
 
 
+def _check_offset(start_offset: object) -> NDArray[np.float64]:
+    """``start_offset`` as 3 finite values [m], or a SimConfigError saying what to pass."""
+    try:
+        offset = np.asarray(start_offset, dtype=float)
+    except (TypeError, ValueError):
+        offset = np.full(0, np.nan)
+    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+        raise SimConfigError(
+            f"start_offset must be 3 finite values (x, y, z) [m] from the object's centre, got "
+            f"{start_offset!r}; pass None to start from home"
+        )
+    return offset
+
+
 @dataclass
 class SimDriver(ArmDriver):
     """The DART simulator as an arm driver, with a camera renderer.
@@ -59,6 +73,7 @@ class SimDriver(ArmDriver):
     """Camera that ``render()`` without a name renders: ``scene`` or ``wrist``; a camera node publishes it."""
 
     def __post_init__(self) -> None:
+        self.seed = check_seed(self.seed, "SimDriver seed")
         self._world: ArmWorld | None = None
         self._renderer: Renderer | None = None
         self._seeds = np.random.default_rng(self.seed)
@@ -114,17 +129,24 @@ class SimDriver(ArmDriver):
             start_offset: (3,) [m]: start the arm instead with the TCP at the object's centre plus
                 this offset (kept inside the workspace box), gripper down; from home where the arm
                 cannot reach that point so.
+
+        Raises:
+            SimConfigError: for a ``seed`` that is not an integer >= 0, or a ``start_offset`` that is
+                not 3 finite values [m]; nothing changes then.
         """
         world = self.world
-        self.episode_seed = int(self._seeds.integers(2**31)) if seed is None else int(seed)
+        if seed is not None:
+            seed = check_seed(seed, "reset seed")
+        offset = None if start_offset is None else _check_offset(start_offset)
+        self.episode_seed = int(self._seeds.integers(2**31)) if seed is None else seed
         placement, domain, noise = np.random.SeedSequence(self.episode_seed).spawn(3)
         object_xy_yaw = world.sample_object_pose(np.random.default_rng(placement))
         positions = None  # home
-        if start_offset is not None:
+        if offset is not None:
             x, y, _ = object_xy_yaw
             centre = (x, y, object_height(self.config.object) / 2.0)  # where reset places it
             low, high = np.add(WORKSPACE.low, START_INSET), np.subtract(WORKSPACE.high, START_INSET)
-            positions = world.positions_at(np.clip(np.add(centre, start_offset), low, high))
+            positions = world.positions_at(np.clip(np.add(centre, offset), low, high))
         state = world.reset(positions=positions, object_xy_yaw=object_xy_yaw)
         self._noise = np.random.default_rng(noise)
         self._apply_domain(np.random.default_rng(domain))

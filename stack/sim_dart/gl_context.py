@@ -124,6 +124,13 @@ class GLContext(abc.ABC):
     """A current OpenGL 3.3 core context with no window; drawing goes to framebuffer objects."""
 
     name: str = ""
+    _context: Any = None
+    """The backend's context handle; None (or NULL) once closed."""
+
+    @property
+    def closed(self) -> bool:
+        """Whether ``close`` released the context (or it was never created)."""
+        return not self._context
 
     @abc.abstractmethod
     def make_current(self) -> None:

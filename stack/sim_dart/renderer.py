@@ -257,6 +257,16 @@ class Renderer:
         self.config = config or RendererConfig()
         self._skeletons = list(skeletons)
         self.context: GLContext = create_context(self.config.backend)
+        try:
+            self._build()
+        except BaseException:
+            # A renderer that fails to build (no visual shapes, shaders that do not compile) must
+            # not keep its context: each costs a few MB and OSMesa keeps them to the process's end.
+            self.context.close()
+            raise
+
+    def _build(self) -> None:
+        """Everything of ``__init__`` after the context: the GL entry points, buffers and the scene."""
         from OpenGL import GL
         from OpenGL.raw.GL.VERSION import GL_1_0, GL_1_1, GL_2_0, GL_3_0
 
@@ -308,7 +318,7 @@ class Renderer:
     def rebuild(self) -> None:
         """Walk the skeletons' visual shapes again and upload them (after adding or changing shapes)."""
         gl = self._gl
-        self.context.make_current()
+        self._make_current()
         self.bodies, self.shapes = visual_shapes(
             self._skeletons, self.config.segments, self.config.draw_first
         )
@@ -383,7 +393,7 @@ class Renderer:
     def refresh_colors(self) -> None:
         """Read every visual shape's colour from DART again (after randomising colours); cheap."""
         gl = self._gl
-        self.context.make_current()
+        self._make_current()
         start = 0
         for shape in self.shapes:
             end = start + len(shape.mesh.positions)
@@ -395,7 +405,7 @@ class Renderer:
     def set_light(self, light: LightConfig) -> None:
         """Use ``light`` from the next frame on."""
         gl = self._gl
-        self.context.make_current()  # the uniforms go to this renderer's programs, not the current context's
+        self._make_current()  # the uniforms go to this renderer's programs, not the current context's
         self.light = light
         direction = -np.asarray(light.direction, dtype=float)
         self._to_light = (direction / np.linalg.norm(direction)).astype(np.float32)
@@ -444,7 +454,7 @@ class Renderer:
                 nothing is seen.
         """
         gl = self._gl
-        self.context.make_current()
+        self._make_current()
         world_from_body = self._world_from_body
         for i, transform in self._moving:
             world_from_body[i] = transform().matrix()
@@ -502,6 +512,14 @@ class Renderer:
             self._to_light_eye = (float(to_light[0]), float(to_light[1]), float(to_light[2]))
         return self._view
 
+    def _make_current(self) -> None:
+        """Make the renderer's context current, or a RendererError once ``close`` released it."""
+        if self.context.closed:
+            raise RendererError(
+                "the renderer is closed (close() released its GL context); create a new Renderer to draw"
+            )
+        self.context.make_current()
+
     def close(self) -> None:
-        """Release the GL context."""
+        """Release the GL context; later calls that draw raise RendererError. Closing twice is harmless."""
         self.context.close()

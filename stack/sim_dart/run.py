@@ -27,6 +27,26 @@ from stack.sim_dart.driver import SimDriver
 from stack.sim_dart.scripted import PhaseRecord, scripted_grasp
 
 
+def _integer(text: str, least: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"{what} must be at least {least}, got {value}")
+    return value
+
+
+def seed_type(text: str) -> int:
+    """``--seed``: an integer >= 0 (numpy's generators take no negative seeds)."""
+    return _integer(text, 0, "the seed")
+
+
+def size_type(text: str) -> int:
+    """``--size``: an image side of at least 1 px."""
+    return _integer(text, 1, "the image size [px]")
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m stack.sim_dart.run",
@@ -38,12 +58,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--local", action="store_true", help="no bus: one scripted grasp, then exit")
     add_arm_arguments(parser)
     parser.add_argument(
-        "--seed", type=int, default=0, help="episode seed: object placement and randomisation"
+        "--seed", type=seed_type, default=0, help="episode seed (>= 0): object placement and randomisation"
     )
     parser.add_argument(
         "--camera", choices=("scene", "wrist"), default="scene", help="camera whose frames are saved"
     )
-    parser.add_argument("--size", type=int, default=84, help="image width and height [px]")
+    parser.add_argument("--size", type=size_type, default=84, help="image width and height [px], >= 1")
     parser.add_argument("--object", choices=sorted(OBJECT_PRESETS), default="cube", help="target object")
     parser.add_argument(
         "--randomize",

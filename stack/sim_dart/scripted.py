@@ -92,7 +92,9 @@ def scripted_grasp(
     """
     config = config or GraspConfig()
     ik = ik or TcpIk()
-    period = driver.config.physics.control_period
+    # The time one step() simulates: control_period rounded to whole physics steps, so that the
+    # phases last their configured times whatever the physics step.
+    period = driver.control_period
     start = driver.sim_state()
     centre = start.object_pose[:3, 3].copy()
     rotation = start.object_pose[:3, :3]

@@ -16,7 +16,7 @@ import dartpy as dart
 import numpy as np
 from numpy.typing import NDArray
 
-from stack.robot.dh import JOINT_NAMES
+from stack.robot.dh import JOINT_LIMITS, JOINT_NAMES
 from stack.robot.scene import WORKSPACE
 from stack.robot.urdf import ARM_URDF, FINGER_TRAVEL, SCENE_URDF, read_urdf
 from stack.sim_dart.config import ObjectConfig, SimConfig, Vec3
@@ -72,6 +72,36 @@ def world_transform(frame: dart.dynamics.Frame) -> NDArray[np.float64]:
     half the time through dartpy's bindings (about 2 µs against 4-6 µs).
     """
     return np.asarray(frame.getTransform().matrix())
+
+
+def check_joint_positions(positions: object, name: str) -> NDArray[np.float64]:
+    """``positions`` as 6 finite arm joint angles [rad] inside the D-H joint ranges, or a SimConfigError.
+
+    The error names the first joint out of its range, its value and the range: the servos would
+    otherwise start against a limit (DART's limit constraint throws such a joint back at speed).
+    """
+    try:
+        q = np.asarray(positions, dtype=float)
+    except (TypeError, ValueError):
+        raise SimConfigError(f"{name} must be 6 finite joint angles [rad], got {positions!r}") from None
+    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        raise SimConfigError(f"{name} must be 6 finite joint angles [rad], got {q!r}")
+    outside = np.flatnonzero(np.abs(q) > JOINT_LIMITS)
+    if outside.size:
+        k = int(outside[0])
+        raise SimConfigError(
+            f"{name}: {JOINT_NAMES[k]} = {q[k]:.4g} rad is outside its range "
+            f"[{-JOINT_LIMITS[k]:.4g}, {JOINT_LIMITS[k]:.4g}] rad; pass angles inside the D-H joint "
+            "ranges (stack.robot.dh.JOINT_LIMITS)"
+        )
+    return q
+
+
+def check_seed(seed: object, name: str = "seed") -> int:
+    """``seed`` as an int >= 0 (numpy's generators refuse negative ones), or a SimConfigError."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise SimConfigError(f"{name} must be an integer >= 0, got {seed!r}; pass a non-negative int")
+    return int(seed)
 
 
 def _index(dofs: list[int]) -> slice | list[int]:
@@ -212,6 +242,9 @@ class ArmWorld:
         self.object_body = self.object.getBodyNode(0)
         self._ik: TcpIk | None = None
         self.home_positions = self._home_positions()
+        self._placement_seeds = np.random.default_rng(0)
+        self.placement_seed = 0
+        """Seed of the last drawn object placement (``reset``'s, or the next of the world's own sequence)."""
         self.reset(seed=0)
 
     # Construction -----------------------------------------------------------------------------------
@@ -248,10 +281,7 @@ class ArmWorld:
 
     def _home_positions(self) -> NDArray[np.float64]:
         if self.config.home_positions is not None:
-            home = np.asarray(self.config.home_positions, dtype=float)
-            if home.shape != (6,):
-                raise SimConfigError(f"home_positions must have 6 values [rad], got {home.shape}")
-            return home
+            return check_joint_positions(self.config.home_positions, "home_positions")
         self._ik = ik = TcpIk()
         solution = ik.solve(
             np.asarray(self.config.home_tcp, dtype=float), down_rotation(self.config.home_yaw)
@@ -321,11 +351,23 @@ class ArmWorld:
         The arm goes to ``positions`` (6,) [rad] (default: home) and holds there, the gripper to
         ``gripper`` (0 closed .. 1 open, default open), and the object to ``object_xy_yaw``
         (x [m], y [m], yaw [rad]) or to a placement drawn from ``seed``.
+
+        Without ``seed`` (and without ``object_xy_yaw``) the seed is the next of the world's own
+        sequence, ``np.random.default_rng(0)`` at construction, advanced by each such reset: a new
+        world's unseeded resets repeat run to run, as ``SimDriver.reset()``'s do. The seed used is
+        ``placement_seed``; ``reset(seed=world.placement_seed)`` repeats the placement.
+
+        Raises:
+            SimConfigError: for ``positions`` that are not 6 finite angles inside the joint ranges, or
+                a ``seed`` that is not an integer >= 0.
         """
-        q = self.home_positions if positions is None else np.asarray(positions, dtype=float)
-        if q.shape != (6,) or not np.all(np.isfinite(q)):
-            raise SimConfigError(f"reset positions must be 6 finite joint angles [rad], got {q!r}")
-        placement = object_xy_yaw or self.sample_object_pose(np.random.default_rng(seed))
+        q = self.home_positions if positions is None else check_joint_positions(positions, "reset positions")
+        if object_xy_yaw is not None:
+            placement = object_xy_yaw
+        else:
+            seed = int(self._placement_seeds.integers(2**31)) if seed is None else check_seed(seed)
+            self.placement_seed = seed
+            placement = self.sample_object_pose(np.random.default_rng(seed))
         self.world.reset()
         full = np.zeros(self.arm.getNumDofs())
         full[self._arm_dofs] = q
