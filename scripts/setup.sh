@@ -5,7 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 extras="${1:-dev}"
 
-if ! ldconfig -p | grep -q 'libOSMesa\.so'; then
+# ldconfig lives in /sbin, off a non-root user's PATH; grep -c reads all its output, so ldconfig never
+# writes into a closed pipe (which pipefail would report as a missing library).
+if ! /sbin/ldconfig -p | grep -c 'libOSMesa\.so' >/dev/null; then
   if [ "$(id -u)" -eq 0 ]; then
     echo "installing libosmesa6 (headless OpenGL for the camera renderer)"
     apt-get update -qq
@@ -16,8 +18,17 @@ if ! ldconfig -p | grep -q 'libOSMesa\.so'; then
   fi
 fi
 
-if [ ! -x .venv/bin/python ]; then
-  python3.11 -m venv .venv 2>/dev/null || python3 -m venv .venv
+# A .venv whose interpreter is gone, is not 3.11 or lacks pip (python3.11-venv missing when it was
+# made) is made again; its stamps go with it, so everything is installed again.
+venv_works() { .venv/bin/python -c 'import sys, pip; assert sys.version_info[:2] == (3, 11)' 2>/dev/null; }
+if ! venv_works; then
+  rm -rf .venv
+  python="$(command -v python3.11 || command -v python3 || true)"
+  if [ -z "$python" ] || ! "$python" -m venv .venv || ! venv_works; then
+    rm -rf .venv
+    echo "needs Python 3.11 with its venv module; run: sudo apt-get install -y python3.11 python3.11-venv" >&2
+    exit 1
+  fi
 fi
 stamp=".venv/.installed-${extras//,/-}"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.py -nt "$stamp" ] ||
