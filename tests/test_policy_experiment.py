@@ -2,6 +2,10 @@ import csv
 import dataclasses
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -105,7 +109,7 @@ def test_train_command_is_the_trainers_cli_for_the_run(tmp_path):
     assert config.settings()["channels"] == list(NetworkConfig().channels)
 
 
-def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path):
+def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path, capsys):
     shipped = tmp_path / "shipped" / "policy.pt"
     assert main(_args(tmp_path, "--epochs", "1", "--ship", "--ship-path", str(shipped))) == 0
     runs = sorted((tmp_path / "runs").iterdir())
@@ -165,6 +169,13 @@ def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_p
     assert main(_args(tmp_path, "--epochs", "2", modes=("hierarchical",))) == 0
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
 
+    # Kept runs must be the runs asked for: other settings are refused by name, other threads not.
+    capsys.readouterr()
+    assert main(_args(tmp_path, "--epochs", "2", "--steps-per-epoch", "128", modes=("hierarchical",))) == 2
+    assert "steps_per_epoch = 64 in the checkpoint, 128 now" in capsys.readouterr().err
+    assert main(_args(tmp_path, "--epochs", "2", "--torch-threads", "2", modes=("hierarchical",))) == 0
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
 
 def test_a_failed_run_names_its_log_and_stops_before_the_report(tmp_path, point_env_path, capsys):
     args = _args(
@@ -200,3 +211,25 @@ def test_an_invalid_experiment_on_the_command_line_is_a_usage_error(capsys):
         main(["--eval-seed", "1"])
     assert exit_.value.code == 2
     assert "confirm_seed" in capsys.readouterr().err
+
+
+def test_a_terminated_experiment_stops_its_trainers(tmp_path, point_env_path):
+    """SIGTERM (kill, a scheduler's stop) ends the runs' trainers too, as Ctrl-C does; rerun resumes."""
+    args = _args(tmp_path, "--epochs", "200", modes=("sparse",), seeds=("0",))
+    command = [sys.executable, "-m", "stack.policy.experiment", *args]
+    experiment = subprocess.Popen(command, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    progress = tmp_path / "runs" / "sparse-seed0" / "progress.csv"
+    try:
+        deadline = time.monotonic() + 60
+        while not (progress.exists() and len(_rows(progress.parent)) >= 1):
+            assert time.monotonic() < deadline and experiment.poll() is None, "no epoch was trained"
+            time.sleep(0.1)
+        children = Path(f"/proc/{experiment.pid}/task/{experiment.pid}/children").read_text().split()
+        assert children, "the experiment runs its trainer as a child process"
+        experiment.send_signal(signal.SIGTERM)
+        _, err = experiment.communicate(timeout=30)
+    finally:
+        experiment.kill()
+    assert experiment.returncode == 130, err
+    assert "the same command resumes" in err
+    assert not any(Path(f"/proc/{pid}").exists() for pid in children)

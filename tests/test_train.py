@@ -389,3 +389,29 @@ def test_a_warm_start_begins_from_the_checkpoints_networks(trained, tmp_path):
     other = dataclasses.replace(other, net=dataclasses.replace(other.net, hidden=32))
     with pytest.raises(CheckpointError, match="--init-from"):
         Trainer(other)
+
+
+def test_a_second_trainer_on_the_same_folder_is_refused(tmp_path):
+    import fcntl
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / ".lock", "w") as lock:  # as a trainer running there holds it
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(PolicyError, match="another training run is writing to"):
+            train(_config(out))
+    assert not (out / "progress.csv").exists()
+    train(_config(out))  # once it has gone
+    assert (out / "checkpoint.pt").exists()
+
+
+def test_a_fresh_start_drops_the_tensorboard_points_of_a_run_killed_before_its_first_checkpoint(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "run"
+    train(_config(out, tensorboard=True))
+    (out / "checkpoint.pt").unlink()  # killed after the epoch's log, before its checkpoint
+    train(_config(out, tensorboard=True, epochs=2))
+    accumulator = EventAccumulator(str(out / "tb"))  # as TensorBoard reads the folder
+    accumulator.Reload()
+    assert [event.step for event in accumulator.Scalars("train/loss_v")] == [1, 2]

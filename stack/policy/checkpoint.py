@@ -179,8 +179,12 @@ def checkpoint_config(payload: dict[str, Any]) -> TrainConfig:
     return config_from_dict(payload["config"])
 
 
-def check_compatible(payload: dict[str, Any], config: TrainConfig, path: Path) -> None:
+def check_compatible(
+    payload: dict[str, Any], config: TrainConfig, path: Path, ignore: tuple[str, ...] = ()
+) -> None:
     """Refuse to resume ``config`` from ``payload`` when a field that changes the result differs.
+
+    Fields in :data:`RESUMABLE_FIELDS` and ``ignore`` may differ.
 
     Raises:
         CheckpointError: naming each differing field, the checkpoint's value and this run's value.
@@ -190,7 +194,7 @@ def check_compatible(payload: dict[str, Any], config: TrainConfig, path: Path) -
     differing = [
         f"{key} = {stored.get(key)!r} in the checkpoint, {current.get(key)!r} now"
         for key in sorted(set(stored) | set(current))
-        if key.split(".")[0] not in RESUMABLE_FIELDS and stored.get(key) != current.get(key)
+        if key.split(".")[0] not in (*RESUMABLE_FIELDS, *ignore) and stored.get(key) != current.get(key)
     ]
     if differing:
         raise CheckpointError(

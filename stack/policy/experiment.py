@@ -22,6 +22,7 @@ import json
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -33,12 +34,12 @@ from typing import Any
 from tqdm import tqdm
 
 from stack import cli
-from stack.policy.checkpoint import load_checkpoint, load_policy, recorded_update_dtype
+from stack.policy.checkpoint import check_compatible, load_checkpoint, load_policy, recorded_update_dtype
 from stack.policy.config import ObsMode, PresetName, RewardMode, get_preset
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, EvalConfig, evaluate
 from stack.policy.exceptions import InvalidConfig, PolicyError
 from stack.policy.report import PAPER_TRIALS, ExperimentResults, RunResult, write_report
-from stack.policy.train import CHECKPOINT, LOG_CSV
+from stack.policy.train import CHECKPOINT, LOG_CSV, parse_args
 
 MAX_SHIPPED_BYTES = 10 * 1024 * 1024
 """Largest checkpoint that ``--ship`` copies into the package [bytes]."""
@@ -247,6 +248,12 @@ def train_runs(config: ExperimentConfig, specs: Sequence[RunSpec]) -> None:
                 f"{spec.checkpoint} holds {done} epochs, more than the {total} asked for; pass --epochs "
                 f"{done} or another --out-dir"
             )
+        if done > 0:
+            # A run kept from an earlier call must be the run this call asks for (a finished one
+            # would otherwise be reported under settings it never trained with). Its threads may
+            # differ: --jobs sets them, and a finished run's numbers no longer depend on them.
+            wanted = parse_args(spec.train_command(config, resume=True)[3:])
+            check_compatible(load_checkpoint(spec.checkpoint), wanted, spec.checkpoint, ("torch_threads",))
         if done < total:
             todo.append((spec, done > 0))
     bar = tqdm(
@@ -461,11 +468,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
     )
     command = shlex.join(["python", "-m", "stack.policy.experiment", *args])
+    # SIGTERM as Ctrl-C: the runs' trainers are stopped with it, not left training on their own.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         report = run_experiment(config, command)
     except PolicyError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted; the same command resumes: finished runs and tests are kept", file=sys.stderr)
+        return 130
     summary = json.loads((report.parent / "summary.json").read_text())
     print(f"report: {report}")
     for mode, data in summary["modes"].items():

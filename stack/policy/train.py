@@ -12,8 +12,10 @@ Outputs in ``out_dir``: ``checkpoint.pt``, ``progress.csv``, ``tb/``, ``config.j
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import ctypes
+import fcntl
 import json
 import math
 import os
@@ -278,6 +280,20 @@ def epoch_seeds(seed: int, epoch: int, num_envs: int) -> list[int]:
     return [int(s) for s in np.random.SeedSequence([seed, epoch]).generate_state(num_envs)]
 
 
+@contextlib.contextmanager
+def _only_writer(out_dir: Path) -> Iterator[None]:
+    """Hold ``out_dir``'s lock for a run: a second trainer on the same folder is refused, not interleaved."""
+    with open(out_dir / ".lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise PolicyError(
+                f"another training run is writing to {out_dir}; wait for it to end (or stop it), or "
+                "choose another --out-dir"
+            ) from None
+        yield
+
+
 class RunLog:
     """Per-epoch rows to ``progress.csv`` (rewritten whole, atomically) and TensorBoard scalars."""
 
@@ -288,12 +304,12 @@ class RunLog:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            # purge_step drops events a killed run wrote after its last checkpoint.
-            self.writer = SummaryWriter(str(out_dir / "tb"), purge_step=len(rows) + 1 if rows else None)
+            # purge_step drops events a killed run wrote after its last checkpoint (or before its first).
+            self.writer = SummaryWriter(str(out_dir / "tb"), purge_step=len(rows) + 1)
 
     def add(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
-        tmp = self.out_dir / f".{LOG_CSV}.tmp"
+        tmp = self.out_dir / f".{LOG_CSV}.tmp-{os.getpid()}"
         with open(tmp, "w", newline="") as file:
             writer = csv.DictWriter(file, fieldnames=LOG_FIELDS)
             writer.writeheader()
@@ -398,8 +414,12 @@ class Trainer:
 
     def run(self) -> TrainResult:
         """Train the remaining epochs; returns the log rows and the networks."""
-        config = self.config
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        with _only_writer(self.out_dir):
+            return self._run()
+
+    def _run(self) -> TrainResult:
+        config = self.config
         described = {**config_to_dict(config), "update_dtype": dtype_name(self.ppo.dtype)}
         (self.out_dir / "config.json").write_text(json.dumps(described, indent=2) + "\n")
         envs = (
