@@ -211,13 +211,18 @@ def load_kuka_cam_env() -> type:
     sys.modules.setdefault("pkg_resources", shim)
     spec = importlib.util.find_spec("pybullet_envs")
     if spec is None or spec.submodule_search_locations is None:
-        raise SystemExit("pybullet is not installed; install the bench extra: pip install -e '.[bench]'")
+        raise SystemExit("pybullet is not installed; `make bench` installs it (with the other peers)")
     if "pybullet_envs" not in sys.modules:
         package = types.ModuleType("pybullet_envs")
         package.__path__ = list(spec.submodule_search_locations)
         sys.modules["pybullet_envs"] = package
     with contextlib.redirect_stdout(sys.stderr):  # it prints its directory; stdout holds the JSON
-        module = importlib.import_module("pybullet_envs.bullet.kukaCamGymEnv")
+        try:
+            module = importlib.import_module("pybullet_envs.bullet.kukaCamGymEnv")
+        except ModuleNotFoundError as error:  # the env needs the old gym too
+            raise SystemExit(
+                f"{error.name} is not installed; `make bench` installs it (with the other peers)"
+            ) from None
     return module.KukaCamGymEnv
 
 

@@ -230,6 +230,13 @@ def main(argv: list[str] | None = None) -> int:
     # qpsolvers converts pink's dense matrices for OSQP on every call and warns each time.
     warnings.filterwarnings("ignore", message="Converted matrix")
 
+    try:
+        import pink  # noqa: F401
+    except ImportError:
+        print(
+            "error: pink is not installed; `make bench` installs it (with the other peers)", file=sys.stderr
+        )
+        return 2
     steps = record(args.steps, args.seed)
     ours = [Ours(name) for name in OUR_BACKENDS]
     reference = ours[0].ik

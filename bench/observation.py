@@ -60,16 +60,24 @@ def collect(camera: str, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarr
 
 
 def fit(
-    train: tuple[np.ndarray, np.ndarray], test: tuple[np.ndarray, np.ndarray], seconds: float, seed: int
+    train: tuple[np.ndarray, np.ndarray],
+    test: tuple[np.ndarray, np.ndarray],
+    seconds: float,
+    seed: int,
+    gradient_steps: int | None = None,
 ) -> dict[str, Any]:
-    """Fit the trunk + linear head for ``seconds``; the test errors [cm]."""
+    """Fit the trunk + linear head for ``gradient_steps`` Adam steps, else ``seconds``; test errors [cm].
+
+    A step count makes the fit a function of the seed alone; a time budget depends on the machine's load.
+    """
     generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)  # the linear head's default initialisation draws from torch's global generator
     cfg = NetworkConfig()
     model = nn.Sequential(CNNTrunk((4, 84, 84), cfg, generator), nn.Linear(cfg.hidden, 3))
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     x_train, y_train = torch.from_numpy(train[0]), torch.from_numpy(train[1]) / SCALE
     steps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
+    while steps < gradient_steps if gradient_steps is not None else time.perf_counter() - start < seconds:
         idx = torch.randint(0, len(x_train), (128,), generator=generator)
         loss = (model(preprocess(x_train[idx])) - y_train[idx]).pow(2).mean()
         optimizer.zero_grad()
@@ -102,15 +110,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=300, help="training episodes per camera")
     parser.add_argument("--test-episodes", type=int, default=60, help="held-out episodes per camera")
     parser.add_argument("--seconds", type=float, default=120.0, help="fitting time per camera [s]")
+    parser.add_argument(
+        "--gradient-steps",
+        type=int,
+        help="fit for this many Adam steps per camera instead of --seconds (repeatable: the seed decides)",
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episodes, the noise and the fit")
     args = parser.parse_args(argv)
+    if args.gradient_steps is not None and args.gradient_steps < 1:
+        parser.error(f"--gradient-steps {args.gradient_steps}: give at least 1")
     torch.set_num_threads(args.threads)
     results: dict[str, Any] = {}
     for camera in args.cameras:
         train = collect(camera, args.episodes, args.seed)
         test = collect(camera, args.test_episodes, args.seed + 1_000_000)
-        results[camera] = {"train_samples": len(train[0]), **fit(train, test, args.seconds, args.seed)}
+        results[camera] = {
+            "train_samples": len(train[0]),
+            **fit(train, test, args.seconds, args.seed, args.gradient_steps),
+        }
     if args.json:
         print(json.dumps({"seconds": args.seconds, "cameras": results}))
         return 0

@@ -218,7 +218,12 @@ def run_peer(name: str, frames: int) -> dict[str, float | str]:
     env = os.environ | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     env.setdefault("PYOPENGL_PLATFORM", "osmesa")
     command = [sys.executable, __file__, "--peer", name, "--frames", str(frames)]
-    output = subprocess.run(command, env=env, capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=ROOT)
+    if done.returncode != 0:
+        last = done.stderr.strip().splitlines()[-1:] or ["(no output)"]
+        hint = " `make bench` installs it (with the other peers)." if "ModuleNotFoundError" in last[0] else ""
+        raise SystemExit(f"the {name} peer failed: {last[0]}.{hint}")
+    output = done.stdout
     # PyBullet writes its loader's warnings to stdout, without line ends.
     result: dict[str, float | str] = json.loads(output[output.rindex(MARKER) + len(MARKER) :].strip())
     return result

@@ -90,6 +90,7 @@ def main() -> int:
     }
     for policy in POLICIES:
         per_env, lockstep = times[policy, "per_env"], times[policy, "lockstep"]
+        row = rows[policy, "per_env"]
         result[policy] = {
             "per_env_s_median": statistics.median(per_env),
             "lockstep_s_median": statistics.median(lockstep),
@@ -99,8 +100,9 @@ def main() -> int:
             ),
             "per_env_s": per_env,
             "lockstep_s": lockstep,
-            "episodes": rows[policy, "per_env"]["episodes"],
-            "grasp_rate": rows[policy, "per_env"]["success_rate"],
+            "episodes": row["episodes"],
+            # No episode ended: no rate (null, not NaN, which strict JSON has not).
+            "grasp_rate": row["success_rate"] if row["episodes"] else None,
         }
     if args.json:
         print(json.dumps(result))

@@ -226,6 +226,8 @@ def main() -> int:
         except InvalidConfig as error:
             parser.error(f"--channels: {error}")
 
+    if args.repeats < 1:
+        parser.error(f"--repeats {args.repeats}: give at least 1 timed step per CNN size")
     try:  # before anything runs: ours alone may take a quarter of an hour
         import stable_baselines3  # noqa: F401
     except ImportError:

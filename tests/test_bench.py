@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,3 +158,28 @@ def test_train_bench_refuses_bad_channels_before_anything_runs() -> None:
     )
     assert done.returncode == 2
     assert "--channels: NetworkConfig.channels = (4, 0, 8); it needs three positive integers" in done.stderr
+
+
+def test_train_bench_refuses_no_timed_steps_before_anything_runs() -> None:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "train.py"), "--repeats", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 2 and "--repeats 0: give at least 1" in done.stderr
+
+
+def test_observation_bench_fit_of_a_step_count_is_the_seeds_alone() -> None:
+    """--gradient-steps makes the camera comparison repeatable (a time budget depends on the load)."""
+    spec = importlib.util.spec_from_file_location("observation_bench", ROOT / "bench" / "observation.py")
+    assert spec is not None and spec.loader is not None
+    observation = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(observation)
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (64, 4, 84, 84), dtype=np.uint8)
+    vectors = rng.normal(0.0, 0.05, (64, 3)).astype(np.float32)
+    data = (images[:48], vectors[:48]), (images[48:], vectors[48:])
+    first, second = (observation.fit(*data, seconds=0.0, seed=3, gradient_steps=3) for _ in range(2))
+    assert first == second and first["gradient_steps"] == 3
