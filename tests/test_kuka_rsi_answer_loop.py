@@ -275,4 +275,46 @@ def test_limit_correction_property(
     # Never overshoots the target, and moves all the way when it is within a step.
     assert np.all(np.abs(new - target) <= np.abs(correction - target) + 1e-9)
     close = np.abs(target - correction) <= step
-    np.testing.assert_allclose(new[close], np.round(target[close], 4), atol=1e-9)
+    # ... to the packets' grid point nearest the target, or the next one inside the range.
+    assert np.all(np.abs(new[close] - target[close]) <= 1e-4 + 1e-9)
+    # A correction inside the range stays inside it, rounding included.
+    inside = (reference + correction <= UPPER) & (reference + correction >= LOWER)
+    assert np.all((reference + new <= UPPER + 1e-9)[inside]) and np.all(
+        (reference + new >= LOWER - 1e-9)[inside]
+    )
+
+
+def test_a_range_limit_off_the_packets_grid_is_never_passed_by_rounding() -> None:
+    """2 rad is 114.59155... deg: rounding a correction to 4 decimals must round toward the inside."""
+    upper, lower = np.full(6, np.rad2deg(2.0)), np.full(6, -np.rad2deg(2.0))
+    new = limit_correction(np.zeros(6), np.full(6, 200.0), np.zeros(6), lower, upper, 200.0)
+    assert np.all(new <= upper) and new[0] == pytest.approx(114.5915)
+    new = limit_correction(np.zeros(6), np.full(6, -200.0), np.zeros(6), lower, upper, 200.0)
+    assert np.all(new >= lower) and new[0] == pytest.approx(-114.5915)
+
+
+@pytest.mark.parametrize("start", ["ipoc_back", "late_count_falls"])
+def test_a_new_rsi_session_starts_the_correction_again_from_zero(start: str) -> None:
+    """The old correction is relative to the old session's start: sent again, it would jump the arm."""
+    rig = Controller(Answerer(RsiConfig(max_step_deg=0.1, miss_limit=5)))
+    rig.cycle()
+    rig.answerer.set_control(1, True, START + 5.0)
+    late = 3
+    for _ in range(20):  # the controller has counted some late answers in this session
+        aspos = START + rig.answers[-1]
+        assert rig.cycle(build_rob(rig.ipoc, aspos, aspos, delay=late), send=False) is not None
+    moved = rig.answers[-1].copy()
+    assert moved.max() > 1.0
+    # RSI again, at the position the arm reached; the controller's correction starts at zero.
+    here = START + moved
+    rig.ipoc = 500 if start == "ipoc_back" else rig.ipoc + 40_000
+    late = late if start == "ipoc_back" else 0
+    first = rig.cycle(build_rob(rig.ipoc, here, here, delay=late), send=False)
+    assert first is not None
+    np.testing.assert_array_equal(first, np.zeros(6))
+    assert rig.answerer.tripped and rig.counters()["trips"] == 1
+    np.testing.assert_array_equal(rig.answerer.reference, here)
+    # Activated again, it follows from there, a step at a time.
+    rig.answerer.set_control(2, True, START + 5.0)
+    second = rig.cycle(build_rob(rig.ipoc, here, here, delay=late), send=False)
+    assert second is not None and 0 < second.max() <= 0.1 + 1e-9

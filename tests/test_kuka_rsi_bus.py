@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from test_kuka_rsi_driver import ROOT, emulator, free_udp_port
 
 from stack.bus.ik_node import IkNode, IkNodeConfig, IkQpController
@@ -100,3 +101,22 @@ def test_ik_and_policy_drive_the_rsi_arm_over_the_bus(tmp_path: Path) -> None:
     kinematics = Kinematics()
     kinematics.update(np.deg2rad(run.records["aipos"][-1]))
     assert math.dist(kinematics.position, TARGET) < 2e-3
+
+
+@pytest.mark.parametrize(
+    ("args", "status", "message"),
+    [
+        (["--rsi", "bad"], 2, "address 'bad' is not HOST:PORT"),
+        (["--rsi", "127.0.0.1:0", "--cycle-time", "nan"], 2, "cycle_time nan s must be positive"),
+        (["--rsi", "127.0.0.1:0", "--connect-timeout", "0.5"], 1, "no <Rob> packet arrived"),
+    ],
+    ids=["bad-address", "nan-cycle", "no-controller"],
+)
+def test_the_rsi_arm_node_says_what_is_wrong_without_a_traceback(
+    args: list[str], status: int, message: str
+) -> None:
+    command = [sys.executable, "-m", "stack.drivers.kuka_rsi", *args, "--no-camera"]
+    command += ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}"]
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == status, done.stderr
+    assert message in done.stderr and "Traceback" not in done.stderr

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from stack.drivers import DriverError
 from stack.drivers.kuka_rsi import RsiConfig, RsiError, RsiProtocolError, parse_address
-from stack.drivers.kuka_rsi.emulator import CORRUPTIONS, corrupt_packet
+from stack.drivers.kuka_rsi.emulator import CORRUPTIONS, EmulatorConfig, corrupt_packet
 from stack.drivers.kuka_rsi.protocol import (
     build_rob,
     build_sen,
@@ -107,6 +107,15 @@ GOOD = build_rob(42, [0.0, -30.0, 100.0, 0.0, 20.0, 0.0], [0.0, -30.0, 100.0, 0.
         (GOOD.replace(b"<IPOC>42", b"<IPOC>4x2"), "<IPOC> '4x2' is not an integer"),
         (GOOD.replace(b"<IPOC>42", b"<IPOC>-42"), "<IPOC> -42 is negative"),
         (GOOD.replace(b'D="1"', b'D="one"'), "<Delay D> 'one' is not an integer"),
+        # Kept in 64-bit fields: a larger integer would end the answering process.
+        (GOOD.replace(b"<IPOC>42", b"<IPOC>" + str(2**63).encode()), "out of range"),
+        (GOOD.replace(b'D="1"', str(f'D="{2**64}"').encode()), "out of range"),
+        (GOOD.replace(b"<IPOC>42</IPOC>", b"<IPOC>42</IPOC><IPOC>43</IPOC>"), "more than one <IPOC>"),
+        (GOOD.replace(b"<Delay", b'<Delay D="0"/><Delay'), "more than one <Delay>"),
+        # float() and int() take these; a controller never writes them.
+        (GOOD.replace(b'A2="-30.0000"', b'A2="-3_0"', 1), "is not a number"),
+        (GOOD.replace(b'A2="-30.0000"', 'A2="٥"'.encode(), 1), "is not a number"),
+        (GOOD.replace(b"<IPOC>42", "<IPOC>١٢".encode()), "is not an integer"),
         (
             GOOD.replace(b"<Delay", b'<AIPos A1="0" A2="0" A3="0" A4="0" A5="0" A6="0"/><Delay'),
             "more than one",
@@ -191,3 +200,13 @@ def test_ipoc_delta() -> None:
     assert ipoc_delta(1004, 1000) == 4 and ipoc_delta(1000, 1004) == -4
     assert ipoc_delta(4, 2**32 - 4) == 8 and ipoc_delta(2**32 - 4, 4) == -8
     assert ipoc_delta(2**40 + 4, 2**40) == 4
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"drop": math.nan}, {"corrupt": 0.5, "drop": math.nan}, {"cycle_time": math.nan}, {"ipoc_start": -1}],
+)
+def test_emulator_settings_that_would_turn_its_faults_off_are_refused(bad: dict[str, float]) -> None:
+    """NaN passes every comparison: a NaN rate would have switched off every fault, silently."""
+    with pytest.raises(RsiError):
+        EmulatorConfig(**bad)  # type: ignore[arg-type]

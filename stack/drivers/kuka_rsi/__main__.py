@@ -10,10 +10,12 @@ after this node is up: until then the controller counts late answers and stops R
 from __future__ import annotations
 
 import argparse
+import sys
 
 from stack import cli
 from stack.drivers.kuka_rsi.config import RsiConfig, parse_address
 from stack.drivers.kuka_rsi.driver import RsiDriver
+from stack.drivers.kuka_rsi.exceptions import RsiError
 
 
 def add_rsi_arguments(parser: argparse.ArgumentParser) -> None:
@@ -86,7 +88,15 @@ def main(argv: list[str] | None = None) -> int:
     add_rsi_arguments(parser)
     add_arm_arguments(parser)
     args = parser.parse_args(argv)
-    serve_arm(RsiDriver(config=rsi_config(args)), args)
+    try:
+        config = rsi_config(args)
+    except RsiError as error:  # a bad option value, as argparse's own
+        parser.error(str(error))
+    try:
+        serve_arm(RsiDriver(config=config), args)
+    except RsiError as error:  # no controller, or the link failed; the message says what to do
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     return 0
 
 

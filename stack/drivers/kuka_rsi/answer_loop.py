@@ -20,6 +20,11 @@ missed, the next answer repeats the last correction, so that the correction the 
 also changes by at most ``max_step_deg`` per cycle. After ``miss_limit``
 consecutive cycles without an answer the loop *trips*: it stops following the set-point and holds
 the correction it last sent, until the driver is activated again.
+
+A new RSI session on the controller (its late count ``Delay D`` falls, or ``IPOC`` goes back by more
+than packets are ever reordered) starts the correction again from zero at the controller's new
+position, and trips the loop too: the old correction, relative to the old session's start, would
+jump the arm.
 """
 
 from __future__ import annotations
@@ -52,6 +57,8 @@ LOG = logging.getLogger("stack.drivers.kuka_rsi")
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 """Linux socket option that stamps each datagram with its arrival time in the kernel."""
 _RESOLUTION = 10.0**-DECIMALS
+_REORDER_CYCLES = 100
+"""Packets arrive at most this many cycles out of order; an IPOC further back is a new session."""
 """The smallest correction step the packets carry [deg]."""
 
 COUNTERS: tuple[str, ...] = (
@@ -173,7 +180,11 @@ def limit_correction(
     by at most ``max_step`` per axis (a multiple of the packet resolution, so that rounding to it
     cannot exceed the step), and the result is rounded to the resolution the packets carry.
     """
-    target = np.minimum(np.maximum(setpoint, lower), upper) - reference
+    # The range in correction terms, rounded inward onto the packets' grid, so that rounding the
+    # result cannot carry it past a limit.
+    low = np.ceil((lower - reference) / _RESOLUTION - 1e-6) * _RESOLUTION
+    high = np.floor((upper - reference) / _RESOLUTION + 1e-6) * _RESOLUTION
+    target = np.minimum(np.maximum(setpoint - reference, low), high)
     step = np.minimum(np.maximum(target - correction, -max_step), max_step)
     return np.round(correction + step, DECIMALS)
 
@@ -255,6 +266,21 @@ class Answerer:
                 self.config.miss_limit,
             )
 
+    def _new_session(self, why: str) -> None:
+        """The controller runs RSI anew: forget the old session; its first packet starts from zero."""
+        LOG.error(
+            "%s: a new RSI session; the correction starts again from zero at its position, inactive "
+            "until the driver is activated again",
+            why,
+        )
+        self.latest = None
+        self.last_seen = None
+        self.controller_delay = 0
+        self.consecutive_missed = 0
+        if not self.tripped:
+            self.tripped = True
+            self.counts[_TRIPS] += 1
+
     def handle(self, datagrams: Sequence[tuple[bytes, int, Any]], now_ns: int) -> tuple[bytes, Any] | None:
         """Account for datagrams ``(data, arrival_ns, sender)``, in arrival order, read at ``now_ns``.
 
@@ -272,6 +298,13 @@ class Answerer:
                 self.throttle.warn("malformed", f"malformed <Rob> packet, not answered: {exc}")
                 continue
             order = 1 if self.last_seen is None else ipoc_delta(packet.ipoc, self.last_seen)
+            if order < -_REORDER_CYCLES * self.config.ipoc_step:
+                self._new_session(f"<Rob> IPOC {packet.ipoc} is {-order} ms before {self.last_seen}")
+                newest, order = None, 1
+            elif order > 0 and packet.delay < self.controller_delay:
+                fell = f"{self.controller_delay} to {packet.delay}"
+                self._new_session(f"the controller's late count fell from {fell}")
+                newest = None
             if order == 0:
                 counts[_DUPLICATE] += 1
                 self.throttle.warn("duplicate", f"duplicate <Rob> IPOC {packet.ipoc}, not answered again")

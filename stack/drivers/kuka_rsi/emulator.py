@@ -90,13 +90,18 @@ class EmulatorConfig:
     """Print the summary as one JSON object."""
 
     def __post_init__(self) -> None:
-        rates = (self.drop, self.delay, self.duplicate, self.corrupt)
-        if min(rates) < 0 or sum(rates) > 1 or not 0 <= self.drop_reply <= 1:
+        rates = (self.drop, self.delay, self.duplicate, self.corrupt, self.drop_reply)
+        # NaN passes every comparison, so each number is checked to be finite too.
+        if not all(math.isfinite(r) and r >= 0 for r in rates) or sum(rates[:4]) > 1 or rates[4] > 1:
             raise RsiError("fault rates must be in [0, 1], and drop+delay+duplicate+corrupt at most 1")
-        if len(self.start_deg) != 6:
-            raise RsiError("start_deg needs six axis positions A1..A6 [deg]")
-        if self.cycle_time <= 0 or self.cycles < 1:
-            raise RsiError("cycle_time must be positive and cycles at least 1")
+        if len(self.start_deg) != 6 or not all(math.isfinite(v) for v in self.start_deg):
+            raise RsiError("start_deg needs six finite axis positions A1..A6 [deg]")
+        if not (0 < self.cycle_time < math.inf) or self.cycles < 1:
+            raise RsiError("cycle_time must be positive and finite, and cycles at least 1")
+        if not (0 <= self.delay_cycles < math.inf) or self.outage_cycles < 0 or self.ipoc_start < 0:
+            raise RsiError("delay_cycles must be finite and >= 0, outage_cycles and ipoc_start >= 0")
+        if not (0 <= self.wait_for_driver < math.inf):
+            raise RsiError("wait_for_driver must be finite and >= 0 [s]")
 
 
 @dataclass

@@ -47,6 +47,11 @@ MAX_PACKET = 8192
 
 _IPOC_WRAP = 2**32
 _SEN_TYPE = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]*")
+_NUMBER = re.compile(r"\s*[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\s*")
+"""A decimal number as a KRC writes one: ASCII digits (``float`` takes ``1_0`` and other scripts' digits)."""
+_NATURAL = re.compile(r"\s*[0-9]+\s*")
+_NATURAL_LIMIT = 2**63
+"""Integers the packets carry (IPOC, Delay D) are below this: they are kept in 64-bit fields."""
 
 
 @dataclass(frozen=True)
@@ -126,15 +131,19 @@ def _value(element: ET.Element, name: str) -> float:
         raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not a number") from None
     if not math.isfinite(value):
         raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not finite")
+    if not _NUMBER.fullmatch(text):
+        raise RsiProtocolError(f"<{element.tag} {name}={text!r}> is not a number")
     return value
 
 
 def _values(element: ET.Element, names: tuple[str, ...]) -> NDArray[np.float64]:
     attributes = element.attrib
     try:
-        values = [float(attributes[name]) for name in names]
-        if all(math.isfinite(value) for value in values):
-            return np.array(values)
+        texts = [attributes[name] for name in names]
+        if all(_NUMBER.fullmatch(text) for text in texts):
+            values = [float(text) for text in texts]
+            if all(math.isfinite(value) for value in values):
+                return np.array(values)
     except (KeyError, ValueError):
         pass
     # The fast path failed: go attribute by attribute to name the defect.
@@ -142,20 +151,23 @@ def _values(element: ET.Element, names: tuple[str, ...]) -> NDArray[np.float64]:
 
 
 def _natural(text: str | None, what: str) -> int:
-    try:
-        value = int((text or "").strip())
-    except ValueError:
-        raise RsiProtocolError(f"{what} {text!r} is not an integer") from None
-    if value < 0:
-        raise RsiProtocolError(f"{what} {value} is negative")
+    if text is None or not _NATURAL.fullmatch(text):
+        if text is not None and text.strip().startswith("-") and text.strip()[1:].isdigit():
+            raise RsiProtocolError(f"{what} {text.strip()} is negative")
+        raise RsiProtocolError(f"{what} {text!r} is not an integer")
+    value = int(text)
+    if value >= _NATURAL_LIMIT:
+        raise RsiProtocolError(f"{what} {value} is out of range (at most {_NATURAL_LIMIT - 1})")
     return value
 
 
 def _ipoc(root: ET.Element) -> int:
-    element = root.find("IPOC")
-    if element is None:
+    elements = root.findall("IPOC")
+    if not elements:
         raise RsiProtocolError(f"<{root.tag}> packet lacks <IPOC>")
-    return _natural(element.text, "<IPOC>")
+    if len(elements) > 1:
+        raise RsiProtocolError(f"<{root.tag}> packet has more than one <IPOC>")
+    return _natural(elements[0].text, "<IPOC>")
 
 
 def parse_rob(data: bytes) -> RobPacket:
@@ -176,6 +188,9 @@ def parse_rob(data: bytes) -> RobPacket:
                 raise RsiProtocolError(f"<Rob> packet has more than one <{tag}>")
             found[tag] = _values(child, AXES if tag[0] == "A" else POSE)
         elif tag == "Delay":
+            if "Delay" in found:
+                raise RsiProtocolError("<Rob> packet has more than one <Delay>")
+            found["Delay"] = np.zeros(0)
             delay = _natural(child.get("D"), "<Delay D>")
     for tag in ("AIPos", "ASPos"):
         if tag not in found:
