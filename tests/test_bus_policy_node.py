@@ -92,3 +92,30 @@ def test_a_policy_that_returns_garbage_sends_nothing() -> None:
         client.publisher(client.keys.camera_image, IMAGE).put(frame(1, 1.0))
         assert wait_until(lambda: node.processed == 1)
         assert commands == []
+
+
+def test_each_frame_is_seen_once_and_only_in_its_episode() -> None:
+    """A republished frame gets its command again without the policy (a frame stack would hold it
+    twice); a frame from before the episode's start gets nothing."""
+    policy = CountingPolicy()
+    with policy_and_client(policy, PolicyNodeConfig()) as (node, client):
+        commands: list[CartesianCommand] = []
+        client.subscribe(client.keys.cmd_cartesian, CARTESIAN, lambda s: commands.append(s.value))
+        images = client.publisher(client.keys.camera_image, IMAGE)
+        events = client.publisher(client.keys.events, EVENT)
+        assert wait_for_subscriber(client.session, client.keys.camera_image)
+        assert wait_for_subscriber(client.session, client.keys.events)
+        events.put({"event": "episode_start", "stamp": 5.0})
+        assert wait_until(lambda: node._episode_stamp == 5.0)
+        images.put(frame(10, 5.0))
+        assert wait_until(lambda: len(commands) == 1)
+        images.put(frame(20, 5.05))
+        assert wait_until(lambda: len(commands) == 2)
+        images.put(frame(20, 5.05))  # the lockstep arm republishes its state
+        assert wait_until(lambda: len(commands) == 3)
+        assert commands[2].stamp == 5.05 and np.array_equal(commands[2].delta, commands[1].delta)
+        images.put(frame(99, 1.1))  # from the episode before, late
+        images.put(frame(30, 5.1))
+        assert wait_until(lambda: len(commands) == 4)
+        assert [c.stamp for c in commands] == [5.0, 5.05, 5.05, 5.1]
+        assert len(policy.depths) == 3  # the policy ran on 5.0, 5.05 and 5.1 only

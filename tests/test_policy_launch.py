@@ -14,11 +14,13 @@ import stack
 from stack.bus import ik_node
 from stack.bus.launch import NodeProcess
 from stack.policy import launch
-from stack.policy.checkpoint import load_policy
+from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint
 from stack.policy.config import TrainConfig
 from stack.policy.env import EnvConfig
 from stack.policy.evaluate import episode_seeds
+from stack.policy.exceptions import CheckpointError
 from stack.policy.launch import ClosedLoop, node_commands
+from stack.policy.serve import load_servable
 from stack.policy.train import train
 
 
@@ -133,3 +135,15 @@ def test_a_loop_that_fails_half_way_through_its_start_leaves_no_node_running(tmp
     with pytest.raises(RuntimeError, match="could not open"):
         ClosedLoop(tmp_path / "policy.pt", tmp_path)
     assert len(started) == 3 and not any(process.running() for process in started)
+
+
+def test_a_checkpoint_of_another_task_is_refused_before_a_node_starts(checkpoint, tmp_path):
+    """A policy trained on another env (a toy one, say) would act on that env's terms."""
+    payload = load_checkpoint(checkpoint)
+    payload["config"] = {**payload["config"], "env_id": "point_env:PointTarget-v0"}
+    other = tmp_path / "other.pt"
+    save_checkpoint(other, payload)
+    with pytest.raises(CheckpointError, match="trained for another task: env_id 'point_env:PointTarget-v0'"):
+        load_servable(other)
+    assert launch.main(["--checkpoint", str(other), "--episodes", "1", "--logs", str(tmp_path / "logs")]) == 2
+    assert not (tmp_path / "logs").exists()  # refused before any node started

@@ -3,8 +3,11 @@
 The policy is any object with ``__call__(image, depth) -> delta (3,) [m]`` and, optionally,
 ``reset()`` (called at each ``episode_start`` event, for example to clear a frame stack). Each
 command carries the stamp of the image it was computed from, which the IK node uses to pair it
-with the joint state of that moment. ``stack/policy/serve.py`` loads a checkpoint into such an
-object and calls :class:`PolicyNode`.
+with the joint state of that moment. The policy sees each frame once, in stamp order, and only
+frames of the current episode: a frame from before the episode's start is dropped, and one that
+comes again (the lockstep arm republishes its state when no command answers it) gets the command
+already computed for it, so that a frame stack holds what the training env's would.
+``stack/policy/serve.py`` loads a checkpoint into such an object and calls :class:`PolicyNode`.
 """
 
 from __future__ import annotations
@@ -59,6 +62,9 @@ class PolicyNode(WorkerNode[tuple[CameraImage, CameraImage | None]]):
         self._unpaired = 0
         self._warned = False
         self._reset_stamp: float | None = None
+        self._episode_stamp: float | None = None
+        self._last: CartesianCommand | None = None
+        """The newest command sent, for its frame if it comes again."""
         self.node.subscribe(keys.camera_image, IMAGE, self._on_image)
         if self.config.depth:
             self.node.subscribe(keys.camera_depth, IMAGE, self._on_depth)
@@ -103,19 +109,32 @@ class PolicyNode(WorkerNode[tuple[CameraImage, CameraImage | None]]):
     def _on_event(self, sample: Received[dict[str, Any]]) -> None:
         event = sample.value
         if event.get("event") == "episode_start" and isinstance(event.get("stamp"), float | int):
-            self._reset_stamp = float(event["stamp"])
+            self._episode_stamp = self._reset_stamp = float(event["stamp"])
 
     def process(self, item: tuple[CameraImage, CameraImage | None]) -> None:
         image, depth = item
+        episode = self._episode_stamp
+        if episode is not None and image.stamp < episode:
+            self.log.info(
+                "frame of %.3f s is from before the episode's start (%.3f s); not used", image.stamp, episode
+            )
+            return
         reset_stamp = self._reset_stamp
         if reset_stamp is not None and image.stamp >= reset_stamp:
             # The first frame of a new episode (the arm node announces it before the frame).
             self._reset_stamp = None
+            self._last = None
             reset = getattr(self.policy, "reset", None)
             if callable(reset):
                 reset()
+        last = self._last
+        if last is not None and image.stamp <= last.stamp:
+            if image.stamp == last.stamp:  # republished: its command may have been lost
+                self._out.put(last)
+            return
         delta = np.asarray(self.policy(image, depth), dtype=np.float64)
         if delta.shape != (3,) or not all(map(math.isfinite, delta.tolist())):
             self.log.error("policy returned %s; no command sent", delta)
             return
-        self._out.put(CartesianCommand(delta=delta, stamp=image.stamp, frame_id=self.config.frame_id))
+        self._last = CartesianCommand(delta=delta, stamp=image.stamp, frame_id=self.config.frame_id)
+        self._out.put(self._last)

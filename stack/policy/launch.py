@@ -24,8 +24,9 @@ from stack.bus.launch import NodeProcess, free_endpoint, wait_for_nodes
 from stack.bus.messages import EVENT
 from stack.bus.node import HelpFormatter, Node, call
 from stack.bus.session import BusConfig
-from stack.policy.evaluate import SHIPPED_CHECKPOINT, episode_seeds, load_for_eval
+from stack.policy.evaluate import SHIPPED_CHECKPOINT, episode_seeds
 from stack.policy.exceptions import CheckpointError, PolicyError
+from stack.policy.serve import load_servable
 
 
 def node_commands(checkpoint: Path) -> dict[str, list[str]]:
@@ -120,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=120.0, help="longest wait for one episode [s]")
     args = parser.parse_args(argv)
     try:
-        load_for_eval(args.checkpoint)  # a missing or damaged file is refused before any node starts
+        load_servable(args.checkpoint)  # a missing, damaged or other task's file: before any node starts
     except CheckpointError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

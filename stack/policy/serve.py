@@ -16,15 +16,42 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from stack import cli
+from stack import ENV_ID, cli
 from stack.bus.messages import CameraImage
 from stack.bus.node import HelpFormatter, add_run_arguments, configure_logging, stop_on_interrupt
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
 from stack.perception import make_processor
+from stack.policy.checkpoint import Policy
+from stack.policy.config import TrainConfig
 from stack.policy.env import EnvConfig
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, load_for_eval
 from stack.policy.exceptions import CheckpointError
+from stack.policy.networks import ACT_DIM
+
+
+def load_servable(checkpoint: Path, env: EnvConfig | None = None) -> tuple[Policy, TrainConfig]:
+    """The checkpoint's policy and training config, if it was trained for the task the node serves.
+
+    Raises:
+        CheckpointError: as ``load_for_eval``, or for a policy of another env, observation size or
+            action size (its network would fail on every frame, or act on another task's terms).
+    """
+    actor, train_config = load_for_eval(checkpoint)
+    env = env if env is not None else EnvConfig()
+    trained = dataclasses.replace(env, obs_mode=train_config.obs_mode)
+    shape = make_processor(trained.observation_perception).observation_shape
+    found = {"env_id": train_config.env_id, "obs_shape": tuple(actor.obs_shape), "act_dim": actor.ac.act_dim}
+    wanted = {"env_id": ENV_ID, "obs_shape": tuple(shape), "act_dim": ACT_DIM}
+    differing = [
+        f"{key} {found[key]!r} (the node needs {wanted[key]!r})" for key in found if found[key] != wanted[key]
+    ]
+    if differing:
+        raise CheckpointError(
+            f"checkpoint {checkpoint} was trained for another task: {'; '.join(differing)}. Serve a "
+            f"checkpoint that `python -m stack.policy.train` wrote for {ENV_ID}"
+        )
+    return actor, train_config
 
 
 class CheckpointPolicy:
@@ -33,8 +60,8 @@ class CheckpointPolicy:
     def __init__(self, checkpoint: Path, env: EnvConfig | None = None) -> None:
         # One image per call: a second thread costs more than it saves, many times more when busy.
         torch.set_num_threads(1)
-        self.actor, train_config = load_for_eval(checkpoint)
         self.env = env if env is not None else EnvConfig()
+        self.actor, train_config = load_servable(checkpoint, self.env)
         trained_env = dataclasses.replace(self.env, obs_mode=train_config.obs_mode)
         self.processor = make_processor(trained_env.observation_perception)
         self.needs_depth = train_config.obs_mode == "rgbd"
