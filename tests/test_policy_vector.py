@@ -325,3 +325,14 @@ def test_a_worker_whose_pipe_closes_ends_quietly():
         assert worker.process.exitcode == 0
     finally:
         envs.close()
+
+
+def _missing_file_env() -> gym.Env:
+    open("/nonexistent/stack-test/env.cfg")  # an env whose set-up fails on a file
+    raise AssertionError("unreachable")
+
+
+def test_an_env_that_cannot_be_made_for_a_missing_file_says_so():
+    """An OSError while the env is made is the env's failure, reported, not a parent gone away."""
+    with pytest.raises(PolicyError, match=r"env 1 .*FileNotFoundError"):
+        InlineVectorEnv([make_point, _missing_file_env])

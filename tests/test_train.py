@@ -3,6 +3,7 @@ import dataclasses
 import json
 import signal
 import subprocess
+import sys
 from pathlib import Path
 from typing import get_args
 
@@ -10,7 +11,7 @@ import numpy as np
 import point_env
 import pytest
 import torch
-from cli_helpers import run_module
+from cli_helpers import ROOT, run_module
 
 from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint
 from stack.policy.config import PRESETS, PPOConfig, PresetName, TrainConfig
@@ -391,18 +392,41 @@ def test_a_warm_start_begins_from_the_checkpoints_networks(trained, tmp_path):
         Trainer(other)
 
 
-def test_a_second_trainer_on_the_same_folder_is_refused(tmp_path):
-    import fcntl
+HOLD_LOCK = """
+import os, sys, time
+from pathlib import Path
+from stack.policy.train import _only_writer
+with _only_writer(Path(sys.argv[1])):
+    if os.fork() == 0:  # as an env worker: it lives on, and must not keep the lock
+        time.sleep(60)
+        os._exit(0)
+    print("locked", flush=True)
+    time.sleep(60 if sys.argv[2] == "hold" else 0.5)
+    os._exit(0)  # killed: no clean exit
+"""
 
+
+@pytest.mark.parametrize("holder", ["running", "killed-with-a-worker-alive"])
+def test_a_second_trainer_on_the_same_folder_is_refused_while_the_first_runs(tmp_path, holder):
     out = tmp_path / "run"
     out.mkdir()
-    with open(out / ".lock", "w") as lock:  # as a trainer running there holds it
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        with pytest.raises(PolicyError, match="another training run is writing to"):
-            train(_config(out))
-    assert not (out / "progress.csv").exists()
-    train(_config(out))  # once it has gone
-    assert (out / "checkpoint.pt").exists()
+    hold = "hold" if holder == "running" else "die"
+    other = subprocess.Popen(
+        [sys.executable, "-c", HOLD_LOCK, str(out), hold], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert other.stdout is not None and other.stdout.readline().strip() == "locked"
+        if holder == "running":
+            with pytest.raises(PolicyError, match="another training run is writing to"):
+                train(_config(out))
+            assert not (out / "progress.csv").exists()
+        else:
+            other.wait(timeout=30)
+            train(_config(out))  # its worker still runs, but the lock went with it
+            assert (out / "checkpoint.pt").exists()
+    finally:
+        other.kill()
+        subprocess.run(["pkill", "-f", str(out)], check=False)
 
 
 def test_a_fresh_start_drops_the_tensorboard_points_of_a_run_killed_before_its_first_checkpoint(tmp_path):

@@ -282,11 +282,15 @@ def epoch_seeds(seed: int, epoch: int, num_envs: int) -> list[int]:
 
 @contextlib.contextmanager
 def _only_writer(out_dir: Path) -> Iterator[None]:
-    """Hold ``out_dir``'s lock for a run: a second trainer on the same folder is refused, not interleaved."""
+    """Hold ``out_dir``'s lock for a run: a second trainer on the same folder is refused, not interleaved.
+
+    A POSIX lock (``lockf``) belongs to this process alone: forked env workers do not inherit it, so
+    it goes with the trainer, however the trainer ends.
+    """
     with open(out_dir / ".lock", "w") as lock:
         try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+            fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except (BlockingIOError, PermissionError):  # EAGAIN or EACCES: another process holds it
             raise PolicyError(
                 f"another training run is writing to {out_dir}; wait for it to end (or stop it), or "
                 "choose another --out-dir"

@@ -212,7 +212,11 @@ def _worker(
     parent_alive = parent.is_alive if parent is not None else lambda: True
     env: gym.Env | None = None
     try:
-        env = make_env()
+        try:
+            env = make_env()
+        except Exception as error:  # The env could not be made (a missing file too): say why, then stop.
+            pipe.send(("error", (repr(error), traceback.format_exc())))
+            return
         pipe.send(("ok", (env.observation_space, env.action_space, env.metadata)))
         while _wait(channel.go, spin, parent_alive):
             data: Any
@@ -249,7 +253,7 @@ def _worker(
                 pipe.send_bytes(answer)
     except (KeyboardInterrupt, EOFError, OSError):  # the parent has gone, or stops us: nobody to tell
         pass
-    except Exception as error:  # The env could not be made: say why, then stop.
+    except Exception as error:  # Anything else: say why, then stop.
         pipe.send(("error", (repr(error), traceback.format_exc())))
     finally:
         if env is not None:
