@@ -91,7 +91,7 @@ class GraspConfig:
 HOME_TCP = (0.6, 0.0, 0.2)
 """TCP position at reset [m]: above the workspace box's centre, 0.18 m above a cube's centre. The
 wrist camera sees the whole table area from there, and random moves from it enter the outermost
-reward tier (dis <= 0.2 m) in about a third of the episodes; from 0.3 m, in one in twenty."""
+reward tier (dis <= 0.2 m) in about a quarter of the episodes; from 0.3 m, in one in twenty."""
 
 
 DEPTH_RANGES: dict[str, tuple[float, float]] = {"wrist": (0.0, 0.5), "scene": (1.0, 2.2)}
