@@ -70,15 +70,18 @@ def test_a_controller_that_returns_nan_sends_nothing() -> None:
         ik,
         client,
     ):
-        commands: list[Any] = []
-        client.subscribe(client.keys.cmd_joint, JOINT_COMMAND, commands.append)
+        # Raw samples, undecoded: a NaN command would be dropped by a validating subscriber.
+        sent: list[bytes] = []
+        client.session.declare_subscriber(client.keys.cmd_joint, lambda s: sent.append(s.payload.to_bytes()))
+        assert wait_for_subscriber(ik.node.session, client.keys.cmd_joint)
         assert wait_for_subscriber(client.session, client.keys.cmd_cartesian)
         assert wait_for_subscriber(client.session, client.keys.joint_states)
         client.publisher(client.keys.joint_states, JOINT_STATE).put(JointState(HOME, np.zeros(6), 1.0, 1.0))
         assert wait_until(lambda: ik._latest is not None)
         client.publisher(client.keys.cmd_cartesian, CARTESIAN).put(CartesianCommand(np.zeros(3), 1.0))
         assert wait_until(lambda: ik.processed == 1)
-        assert commands == []
+        time.sleep(0.3)  # what it sent would be on its way
+        assert sent == []
 
 
 @pytest.fixture(scope="module")

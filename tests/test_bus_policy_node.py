@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -86,12 +87,17 @@ def test_a_policy_that_returns_garbage_sends_nothing() -> None:
         node,
         client,
     ):
-        commands: list[Any] = []
-        client.subscribe(client.keys.cmd_cartesian, CARTESIAN, commands.append)
+        # Raw samples, undecoded: a NaN command would be dropped by a validating subscriber.
+        sent: list[bytes] = []
+        client.session.declare_subscriber(
+            client.keys.cmd_cartesian, lambda s: sent.append(s.payload.to_bytes())
+        )
+        assert wait_for_subscriber(node.node.session, client.keys.cmd_cartesian)
         assert wait_for_subscriber(client.session, client.keys.camera_image)
         client.publisher(client.keys.camera_image, IMAGE).put(frame(1, 1.0))
         assert wait_until(lambda: node.processed == 1)
-        assert commands == []
+        time.sleep(0.3)  # what it sent would be on its way
+        assert sent == []
 
 
 def test_each_frame_is_seen_once_and_only_in_its_episode() -> None:

@@ -6,6 +6,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 from bus_helpers import hub_and_peer, wait_until
@@ -83,7 +84,11 @@ def test_two_peers_talk_and_a_third_without_endpoints_hears_nothing() -> None:
         b.declare_subscriber("test/key", lambda s: got.append(s.payload.to_bytes()))
         c.declare_subscriber("test/key", lambda s: stray.append(s.payload.to_bytes()))
         assert wait_until(lambda: (a.put("test/key", b"hello"), bool(got))[1], timeout=10)
-    assert got[0] == b"hello"
+        # Long enough for scouting to find c (multicast does, within 0.2 s here), were it on.
+        for _ in range(20):
+            a.put("test/key", b"hello")
+            time.sleep(0.1)
+    assert got[0] == b"hello" and len(got) > 20
     assert stray == []  # no multicast scouting: c never found the others
 
 

@@ -50,7 +50,8 @@ def test_random_policy_success_is_measured_and_printed(env):
     )
     assert all(r.steps <= 50 for r in random_results)
     assert all((r.outcome == "step_limit") == (r.steps == 50) for r in random_results)
-    assert rate <= success_rate(scripted_results)
+    # The scale the random rate is read against: the scripted baseline grasps on these seeds.
+    assert success_rate(scripted_results) >= 0.9 > rate
 
 
 def test_scripted_policy_sees_the_target_only_in_pixels(env):

@@ -28,7 +28,7 @@ def test_a_paced_grasp_is_the_grasp_within_one_step() -> None:
     ticks = 0
     info = paced.after_step(paced.env.sim.read_state())
     while info is None:
-        assert paced.driving
+        assert paced.driving and ticks < 1000, "the paced grasp did not end"
         paced.env.sim.step()  # what the real-time arm node does each tick, publishing between
         ticks += 1
         info = paced.after_step(paced.env.sim.read_state())
