@@ -187,6 +187,11 @@ def test_figure_4_and_the_gif_show_the_first_successful_episode(tmp_path):
     assert saved["figures"]["joint_angles"] == str(out / "joint_angles.png")
     assert saved["table"]["away"]["10"]["mean_steps_success"] is None
 
+    # A test without a success into the same folder: the earlier figures do not stay as if its own.
+    again = evaluate(config, make_env=make_env, baselines={"away": baselines["away"]})
+    assert again.figures["note"] == "no successful episode: no joint-angle figure and no GIF"
+    assert not (out / "joint_angles.png").exists() and not (out / "episode.gif").exists()
+
 
 def test_table_lists_every_row_and_the_papers_numbers(tmp_path):
     config = EvalConfig(policy=False, baselines=True, trials=(10, 30, 50), out=None, progress=False)

@@ -178,16 +178,37 @@ def test_sparse_as_good_as_hierarchical_is_said_so(tmp_path, failures, finding):
     assert finding in write_report(results, tmp_path / "results").read_text()
 
 
-def test_sparse_above_the_hierarchical_interval_is_said_to_learn_better(tmp_path):
+@pytest.mark.parametrize(
+    ("hierarchical_failures", "sparse_failures", "finding"),
+    [
+        (list(range(40)), [0], "The sparse reward learns better here"),
+        ([], list(range(40)), "The hierarchical reward learns better here"),
+        # 100/100 against 96/100: the sparse rate lies below the other interval, but the two overlap.
+        ([], [0, 1], "The two rewards are not separated here"),
+    ],
+)
+def test_the_finding_on_sparse_follows_both_intervals(
+    tmp_path, hierarchical_failures, sparse_failures, finding
+):
+    failures = {"hierarchical": hierarchical_failures, "sparse": sparse_failures}
     runs = [
-        RunResult(m, s, tmp_path, _rows(1.0), _evaluation(list(range(40)) if m == "hierarchical" else [0]))
-        for m in ("hierarchical", "sparse")
-        for s in (0, 1)
+        RunResult(mode, seed, tmp_path, _rows(1.0), _evaluation(failures[mode]))
+        for mode in ("hierarchical", "sparse")
+        for seed in (0, 1)
     ]
     settings = {"preset": "paper", "epochs": 5, "steps_per_epoch": 4000, "env_id": "env", "obs_mode": "rgbd"}
     results = ExperimentResults(runs, TRIALS, 0, pick_best(runs, 50), None, 1, settings, "cmd")
     text = write_report(results, tmp_path / "results").read_text()
-    assert "The sparse reward learns better here" in text and "learns as well" not in text
+    assert finding in text
+    assert sum(phrase in text for phrase in ("learns better", "learns as well", "not separated")) == 1
+
+
+def test_a_best_run_among_runs_that_all_failed_is_not_called_chosen(tmp_path):
+    runs = [RunResult("hierarchical", s, tmp_path, _rows(1.0), _evaluation(list(range(50)))) for s in (0, 1)]
+    settings = {"preset": "paper", "epochs": 5, "steps_per_epoch": 4000, "env_id": "env", "obs_mode": "rgbd"}
+    results = ExperimentResults(runs, TRIALS, 0, pick_best(runs, 50), None, 1, settings, "cmd")
+    text = write_report(results, tmp_path / "results").read_text()
+    assert "No run grasped in the 50 test episodes, so none is best" in text and "Chosen by" not in text
 
 
 def test_a_curriculum_is_said_and_its_absence_is_not(tmp_path):

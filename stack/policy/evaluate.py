@@ -523,6 +523,8 @@ def load_for_eval(path: Path) -> tuple[Policy, TrainConfig]:
 def write_outputs(report: EvalReport, recorder: Recorder | None, out: Path) -> None:
     """Write ``eval.json`` and, given a recorded successful episode, Figure 4 and the GIF into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    for stale in ("joint_angles.png", "episode.gif"):  # an earlier test's, which this one may not redraw
+        (out / stale).unlink(missing_ok=True)
     figures: dict[str, str | None] = {
         "joint_angles": None,
         "gif": None,

@@ -107,7 +107,8 @@ def joint_angle_figure(joints: NDArray[np.float64], path: Path, title: str) -> P
     axes.set_xlabel("step")
     axes.set_ylabel("joint angle [deg]")
     axes.grid(alpha=0.3)
-    axes.legend(loc="best", fontsize=8, ncol=2)
+    # Beside the axes, not on them: the grasp (the last steps) is where a legend inside would sit.
+    axes.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
     axes.set_title(title, fontsize=9)
     figure.tight_layout()
     return _save(figure, path)
@@ -500,10 +501,17 @@ def _run_table(runs: Sequence[RunResult], trials: Sequence[int]) -> str:
 def _best_section(results: ExperimentResults) -> list[str]:
     best = results.best
     most = max(results.trials)
-    lines = [
-        f"Chosen by the most successes in the {most} test episodes (fewest steps breaks ties): "
-        f"`{best.reward_mode}`, seed {best.seed} ({best.successes(most)}/{most}), from `{best.run_dir}`.",
-    ]
+    if best.successes(most) == 0:
+        chosen = (
+            f"No run grasped in the {most} test episodes, so none is best; the first listed stands for "
+            f"them below: `{best.reward_mode}`, seed {best.seed} (0/{most}), from `{best.run_dir}`."
+        )
+    else:
+        chosen = (
+            f"Chosen by the most successes in the {most} test episodes (fewest steps breaks ties): "
+            f"`{best.reward_mode}`, seed {best.seed} ({best.successes(most)}/{most}), from `{best.run_dir}`."
+        )
+    lines = [chosen]
     if results.shipped:
         lines.append(f"Shipped as `{results.shipped}`.")
     if results.confirmation is not None:
@@ -565,21 +573,24 @@ def _findings(results: ExperimentResults, modes: Mapping[str, ModeSummary]) -> l
     sparse = modes.get("sparse")
     if sparse is not None and best_h is not None:
         rate, low, high = sparse.pooled_wilson[0], best_h.pooled_wilson[1], best_h.pooled_wilson[2]
+        sparse_low, sparse_high = sparse.pooled_wilson[1], sparse.pooled_wilson[2]
+        both = (
+            f"sparse {rate:.2f} {_rate(sparse.pooled_wilson[1:])} against `{best_h.reward_mode}` "
+            f"{best_h.pooled_wilson[0]:.2f} {_rate(best_h.pooled_wilson[1:])}"
+        )
         if rate == 0.0 and best_h.pooled_wilson[0] == 0.0:
             lines.append("- Neither the hierarchical nor the sparse reward grasped in any test episode.")
-        elif rate > high:
-            lines.append(
-                f"- The sparse reward learns better here: its pooled rate {rate:.2f} lies above the "
-                f"{CONFIDENCE:.0%} interval of `{best_h.reward_mode}` ({_rate(best_h.pooled_wilson[1:])})."
-            )
-        elif rate >= low:
+        elif sparse_low > high:
+            lines.append(f"- The sparse reward learns better here: {both}.")
+        elif low <= rate <= high:
             lines.append(
                 f"- The sparse reward learns as well here: its pooled rate {rate:.2f} lies within the "
                 f"{CONFIDENCE:.0%} interval of `{best_h.reward_mode}` ({_rate(best_h.pooled_wilson[1:])})."
             )
+        elif sparse_high < low:
+            lines.append(f"- The hierarchical reward learns better here: {both}.")
         else:
             lines.append(
-                f"- The hierarchical reward learns better here: sparse {rate:.2f} against "
-                f"`{best_h.reward_mode}` {best_h.pooled_wilson[0]:.2f} {_rate(best_h.pooled_wilson[1:])}."
+                f"- The two rewards are not separated here: {both}; the {CONFIDENCE:.0%} intervals overlap."
             )
     return lines
