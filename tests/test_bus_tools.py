@@ -14,13 +14,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from bus_fakes import FakeCameraArm, controller, policy
+from bus_fakes import FakeCameraArm, FakeTask, controller, policy
 from bus_helpers import hub_and_peer
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from stack.bus.arm_node import ArmNode, ArmNodeConfig
+from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode
 from stack.bus.ik_node import IkNode
 from stack.bus.keys import Keys
 from stack.bus.messages import GRIPPER, JOINT_STATE, WIRE_JOINT_NAMES, CdrWriter
@@ -319,7 +319,7 @@ def test_video_saves_gif_png_and_mp4(live: str, tmp_path: Path) -> None:
     assert cv2.VideoCapture(str(mp4)).get(cv2.CAP_PROP_FRAME_COUNT) == 10
 
 
-@pytest.mark.parametrize("name", ["monitor", "echo", "record", "replay", "video"])
+@pytest.mark.parametrize("name", ["monitor", "echo", "record", "replay", "video", "reset"])
 def test_tools_have_help(name: str) -> None:
     out = tool(name, "--help")
     assert out.returncode == 0 and "--connect" in out.stdout and "--listen" in out.stdout
@@ -328,7 +328,8 @@ def test_tools_have_help(name: str) -> None:
 def test_tools_import_neither_torch_nor_dartpy() -> None:
     code = (
         "import sys, stack.bus.tools.monitor, stack.bus.tools.echo, stack.bus.tools.record, "
-        "stack.bus.tools.replay, stack.bus.tools.video, stack.bus.arm_node, stack.bus.ik_node, "
+        "stack.bus.tools.replay, stack.bus.tools.video, stack.bus.tools.reset, stack.bus.arm_node, "
+        "stack.bus.ik_node, "
         "stack.bus.policy_node; print([m for m in ('torch', 'dartpy', 'pinocchio') if m in sys.modules])"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
@@ -340,3 +341,45 @@ def test_a_missing_recording_is_a_clear_error(tmp_path: Path) -> None:
     assert out.returncode == 2 and "does not exist" in out.stderr
     out = tool("video", str(tmp_path / "x.gif"), "--mcap", str(tmp_path / "nope.mcap"))
     assert out.returncode == 2 and "does not exist" in out.stderr
+
+
+def test_reset_starts_an_episode_and_waits_for_its_end() -> None:
+    hub, peer = hub_and_peer()
+    driver = FakeCameraArm()
+    arm = ArmNode(driver, ArmNodeConfig(clock=ClockMode.LOCKSTEP, watchdog=0.5), hub, task=FakeTask(driver))
+    ik, pol = IkNode(controller, bus=peer), PolicyNode(policy, bus=peer)
+    threads = [threading.Thread(target=n.run, kwargs={"duration": 120.0}) for n in (arm, ik, pol)]
+    for thread in threads:
+        thread.start()
+    try:
+        assert hub.listen is not None
+        out = tool("reset", "--seed", "5", "--wait", "--connect", hub.listen[0], "--timeout", "60")
+        assert out.returncode == 0, out.stderr
+        reply, end = (json.loads(line) for line in out.stdout.strip().splitlines())
+        assert reply["seed"] == 5 and end["event"] == "episode_end" and end["episode"] == reply["episode"]
+    finally:
+        for node in (arm, ik, pol):
+            node.stop()
+        for thread in threads:
+            thread.join(10)
+        for node in (arm, ik, pol):
+            node.close()
+
+
+def test_reset_without_an_arm_node_says_so() -> None:
+    hub, _ = hub_and_peer()
+    assert hub.listen is not None
+    with Node("lonely", hub):
+        out = tool("reset", "--connect", hub.listen[0])
+    assert out.returncode == 2 and "no reply from stack/arm0/srv/reset" in out.stderr
+    assert tool("reset", "--seed", "-1").returncode == 2
+
+
+def test_video_without_frames_writes_nothing_and_says_where_it_looked(tmp_path: Path) -> None:
+    hub, _ = hub_and_peer()
+    assert hub.listen is not None
+    with Node("quiet", hub):
+        out = tool("video", str(tmp_path / "none.gif"), "--connect", hub.listen[0], "--duration", "1")
+    assert out.returncode == 1 and "no frame arrived on stack/arm0/camera/image" in out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1])["out"] is None
+    assert not (tmp_path / "none.gif").exists()

@@ -233,3 +233,9 @@ def test_a_terminated_experiment_stops_its_trainers(tmp_path, point_env_path):
     assert experiment.returncode == 130, err
     assert "the same command resumes" in err
     assert not any(Path(f"/proc/{pid}").exists() for pid in children)
+
+
+def test_the_report_goes_beside_the_runs_unless_told(tmp_path):
+    """A smoke run from the checkout must not overwrite the published report under docs/results."""
+    assert ExperimentConfig(out_dir=tmp_path / "runs").report_path == tmp_path / "runs" / "report"
+    assert ExperimentConfig(report_dir=tmp_path / "r").report_path == tmp_path / "r"

@@ -3,6 +3,7 @@ end each episode where the same episode ends in one process."""
 
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -147,3 +148,10 @@ def test_a_checkpoint_of_another_task_is_refused_before_a_node_starts(checkpoint
         load_servable(other)
     assert launch.main(["--checkpoint", str(other), "--episodes", "1", "--logs", str(tmp_path / "logs")]) == 2
     assert not (tmp_path / "logs").exists()  # refused before any node started
+
+
+def test_a_clean_run_removes_its_temporary_logs(checkpoint, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert launch.main(["--checkpoint", str(checkpoint), "--episodes", "1"]) == 0
+    assert "kept if the run fails" in capsys.readouterr().out
+    assert not list(tmp_path.glob("stack-loop-*"))

@@ -1,9 +1,11 @@
 import csv
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import get_args
 
@@ -439,3 +441,25 @@ def test_a_fresh_start_drops_the_tensorboard_points_of_a_run_killed_before_its_f
     accumulator = EventAccumulator(str(out / "tb"))  # as TensorBoard reads the folder
     accumulator.Reload()
     assert [event.step for event in accumulator.Scalars("train/loss_v")] == [1, 2]
+
+
+def test_ctrl_c_says_where_the_run_is_and_how_to_continue_it(tmp_path):
+    out = tmp_path / "run"
+    options = ["--env-id", ENV, "--reward-mode", "dense", "--epochs", "500", "--steps-per-epoch", "64"]
+    options += ["--ppo.train-pi-iters", "2", "--ppo.train-v-iters", "2", "--no-tensorboard"]
+    options += ["--out-dir", str(out)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
+    command = [sys.executable, "-m", "stack.policy.train", *options]
+    run = subprocess.Popen(command, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoint.pt").exists():
+            assert time.monotonic() < deadline and run.poll() is None, "no epoch was trained"
+            time.sleep(0.1)
+        run.send_signal(signal.SIGINT)
+        _, err = run.communicate(timeout=60)
+    finally:
+        run.kill()
+    assert run.returncode == 130
+    assert "interrupted; epoch " in err and "the same command with --resume continues it" in err
+    assert "Traceback" not in err

@@ -79,8 +79,9 @@ class ExperimentConfig:
     (``NetworkConfig.channels``)."""
     out_dir: Path = Path("runs/experiment")
     """Folder of the runs, one sub-folder per (mode, seed)."""
-    report_dir: Path = Path("docs/results")
-    """Folder of the report: README.md, reward_curves.png, summary.json, the best run's figures."""
+    report_dir: Path | None = None
+    """Folder of the report: README.md, reward_curves.png, summary.json, the best run's figures;
+    default ``out_dir/report`` (the published ones: ``--report-dir docs/results/...``)."""
     jobs: int = 1
     """Training runs at a time (each a process); the runs share the machine's cores."""
     torch_threads: int | None = None
@@ -134,6 +135,11 @@ class ExperimentConfig:
     def total_epochs(self) -> int:
         """Epochs every run trains."""
         return self.epochs or get_preset(self.preset).epochs
+
+    @property
+    def report_path(self) -> Path:
+        """Where the report goes: ``report_dir``, else beside the runs (a smoke run leaves docs/ alone)."""
+        return Path(self.report_dir) if self.report_dir is not None else Path(self.out_dir) / "report"
 
     @property
     def threads(self) -> int:
@@ -407,7 +413,7 @@ def run_experiment(config: ExperimentConfig, command: str = "python -m stack.pol
     ]
     most = max(config.eval_trials)
     best = pick_best(runs, most)
-    report_dir = Path(config.report_dir)
+    report_dir = config.report_path
     confirmation = evaluate(
         EvalConfig(
             checkpoint=best.run_dir / CHECKPOINT,

@@ -10,6 +10,7 @@ evaluation's held-out ones, so the count is comparable with ``python -m stack.po
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import tempfile
 import threading
@@ -117,7 +118,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="policy checkpoint")
     parser.add_argument("--episodes", type=int, default=10, help="episodes to run")
     parser.add_argument("--seed", type=int, default=0, help="test seed of the held-out episodes")
-    parser.add_argument("--logs", type=Path, help="folder for the nodes' logs (default: a temp folder)")
+    parser.add_argument(
+        "--logs", type=Path, help="folder for the nodes' logs (default: a temp one, kept only if a run fails)"
+    )
     parser.add_argument("--timeout", type=float, default=120.0, help="longest wait for one episode [s]")
     args = parser.parse_args(argv)
     try:
@@ -127,23 +130,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     logs = args.logs if args.logs is not None else Path(tempfile.mkdtemp(prefix="stack-loop-"))
     logs.mkdir(parents=True, exist_ok=True)
-    print(f"starting the sim, IK and policy nodes (logs in {logs})", flush=True)
-    loop = ClosedLoop(args.checkpoint, logs)
-    successes = 0
+    kept = "" if args.logs is not None else ", kept if the run fails"
+    print(f"starting the sim, IK and policy nodes (logs in {logs}{kept})", flush=True)
+    successes = done = 0
+    try:
+        loop = ClosedLoop(args.checkpoint, logs)
+    except KeyboardInterrupt:
+        print("interrupted while the nodes started", file=sys.stderr)
+        return 130
     try:
         loop.wait_until_up(timeout=60)
         print(f"{'episode':>7} {'seed':>10} {'steps':>5} {'outcome':>13} {'grasp':>6}")
         for i, seed in enumerate(episode_seeds(args.seed, args.episodes)):
             end = loop.episode(seed, args.timeout)
+            done += 1
             successes += bool(end.get("success"))
             grasp = "yes" if end.get("success") else "no"
             print(f"{i + 1:>7} {seed:>10} {end.get('steps', 0):>5} {end.get('outcome', '?'):>13} {grasp:>6}")
     except PolicyError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"interrupted: {successes}/{done} grasps over the bus so far; logs in {logs}", file=sys.stderr)
+        return 130
     finally:
         loop.close()
     print(f"{successes}/{args.episodes} grasps over the bus ({args.checkpoint})")
+    if args.logs is None:  # a clean run's logs say nothing a failed one's would
+        shutil.rmtree(logs, ignore_errors=True)
     return 0
 
 

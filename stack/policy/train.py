@@ -482,6 +482,7 @@ class Trainer:
         successes: list[bool] = []
         self.ac.eval()
         torch.set_num_threads(config.rollout_threads)
+        bar.set_description(f"epoch {epoch + 1} rollout")
         if isinstance(envs, VectorEnvs) and rollout_mode(config) == "per_env":
             steps = trajectory_steps(self._per_env(envs, seeds, options, buffer.size, bar))
         else:
@@ -514,6 +515,7 @@ class Trainer:
         rollout_s = time.perf_counter() - start
 
         start = time.perf_counter()
+        bar.set_description(f"epoch {epoch + 1} update")  # the bar stands still while the networks learn
         self.ac.train()
         torch.set_num_threads(config.torch_threads)
         stats = self.ppo.update(buffer.get(), self.sampler)
@@ -664,6 +666,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m stack.policy.train``; returns the exit status."""
+    trainer: Trainer | None = None
     try:
         config = parse_args(argv)
         tune_allocator()
@@ -673,6 +676,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PolicyError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        done = len(trainer.rows) if trainer is not None else 0
+        kept = f"epoch {done}'s checkpoint is {trainer.checkpoint_path}; " if trainer and done else ""
+        print(f"\ninterrupted; {kept}the same command with --resume continues it", file=sys.stderr)
+        return 130
     last = result.rows[-1] if result.rows else {}
     print(
         f"trained {len(result.rows)} epochs; last mean return {last.get('return_mean', math.nan):.3f}, "

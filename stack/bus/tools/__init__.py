@@ -1,4 +1,6 @@
-"""Command-line tools to watch the bus: ``python -m stack.bus.tools.<monitor|echo|record|replay|video>``.
+"""Command-line tools to watch and drive the bus: ``python -m stack.bus.tools.<tool>``.
+
+monitor, echo, record, replay and video watch it; reset starts the arm node's next episode.
 
 They import neither the simulator nor torch, so each starts in well under a second.
 """

@@ -184,8 +184,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         sink.close()
         node.close()
-    print(json.dumps({"out": str(args.out), "frames": sink.frames, "skipped": skipped}), flush=True)
-    return 0
+    if sink.frames == 0:  # nothing was written: say where the frames were looked for
+        print(
+            f"video: no frame arrived on {key}, so {args.out} was not written; check --connect and --key "
+            "(python -m stack.bus.tools.monitor lists the keys with traffic)",
+            file=sys.stderr,
+        )
+    out = str(args.out) if sink.frames else None
+    print(json.dumps({"out": out, "frames": sink.frames, "skipped": skipped}), flush=True)
+    return 0 if sink.frames else 1
 
 
 if __name__ == "__main__":
