@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,24 +36,33 @@ from stack.bus.tools.replay import replay
 PERIOD = 0.02
 
 
+@contextmanager
+def loop(config: ArmNodeConfig, task: bool = False) -> Iterator[str]:
+    """The arm (a fake with a camera, and a task if asked), IK and policy nodes running; their endpoint."""
+    hub, peer = hub_and_peer()
+    driver = FakeCameraArm()
+    arm = ArmNode(driver, config, hub, task=FakeTask(driver) if task else None)
+    nodes = (arm, IkNode(controller, bus=peer), PolicyNode(policy, bus=peer))
+    threads = [threading.Thread(target=n.run, kwargs={"duration": 300.0}) for n in nodes]
+    for thread in threads:
+        thread.start()
+    try:
+        assert hub.listen is not None
+        yield hub.listen[0]
+    finally:
+        for node in nodes:
+            node.stop()
+        for thread in threads:
+            thread.join(10)
+        for node in nodes:
+            node.close()
+
+
 @pytest.fixture(scope="module")
 def live() -> Iterator[str]:
     """A running realtime loop (arm with camera, IK, policy) at 50 Hz; yields its endpoint."""
-    hub, peer = hub_and_peer()
-    arm = ArmNode(FakeCameraArm(), ArmNodeConfig(period=PERIOD, watchdog=0.5), hub)
-    ik = IkNode(controller, bus=peer)
-    pol = PolicyNode(policy, bus=peer)
-    threads = [threading.Thread(target=n.run, kwargs={"duration": 300.0}) for n in (arm, ik, pol)]
-    for thread in threads:
-        thread.start()
-    assert hub.listen is not None
-    yield hub.listen[0]
-    for node in (arm, ik, pol):
-        node.stop()
-    for thread in threads:
-        thread.join(10)
-    for node in (arm, ik, pol):
-        node.close()
+    with loop(ArmNodeConfig(period=PERIOD, watchdog=0.5)) as endpoint:
+        yield endpoint
 
 
 def tool(name: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
@@ -344,26 +354,11 @@ def test_a_missing_recording_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_reset_starts_an_episode_and_waits_for_its_end() -> None:
-    hub, peer = hub_and_peer()
-    driver = FakeCameraArm()
-    arm = ArmNode(driver, ArmNodeConfig(clock=ClockMode.LOCKSTEP, watchdog=0.5), hub, task=FakeTask(driver))
-    ik, pol = IkNode(controller, bus=peer), PolicyNode(policy, bus=peer)
-    threads = [threading.Thread(target=n.run, kwargs={"duration": 120.0}) for n in (arm, ik, pol)]
-    for thread in threads:
-        thread.start()
-    try:
-        assert hub.listen is not None
-        out = tool("reset", "--seed", "5", "--wait", "--connect", hub.listen[0], "--timeout", "60")
-        assert out.returncode == 0, out.stderr
-        reply, end = (json.loads(line) for line in out.stdout.strip().splitlines())
-        assert reply["seed"] == 5 and end["event"] == "episode_end" and end["episode"] == reply["episode"]
-    finally:
-        for node in (arm, ik, pol):
-            node.stop()
-        for thread in threads:
-            thread.join(10)
-        for node in (arm, ik, pol):
-            node.close()
+    with loop(ArmNodeConfig(clock=ClockMode.LOCKSTEP, watchdog=0.5), task=True) as endpoint:
+        out = tool("reset", "--seed", "5", "--wait", "--connect", endpoint, "--timeout", "60")
+    assert out.returncode == 0, out.stderr
+    reply, end = (json.loads(line) for line in out.stdout.strip().splitlines())
+    assert reply["seed"] == 5 and end["event"] == "episode_end" and end["episode"] == reply["episode"]
 
 
 def test_reset_without_an_arm_node_says_so() -> None:
