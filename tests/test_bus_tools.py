@@ -378,3 +378,21 @@ def test_video_without_frames_writes_nothing_and_says_where_it_looked(tmp_path: 
     assert out.returncode == 1 and "no frame arrived on stack/arm0/camera/image" in out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1])["out"] is None
     assert not (tmp_path / "none.gif").exists()
+
+
+@pytest.mark.parametrize("args", [("echo", "joint_states"), ("record", "OUT")], ids=["echo", "record"])
+def test_a_tool_that_hears_nothing_says_where_it_listens(tmp_path: Path, args: tuple[str, ...]) -> None:
+    """A mistyped endpoint or key: one line on stderr instead of a silent wait."""
+    hub, _ = hub_and_peer()
+    assert hub.listen is not None
+    name, *rest = args
+    rest = [str(tmp_path / "out.mcap") if a == "OUT" else a for a in rest]
+    with Node("quiet", hub):
+        out = tool(name, *rest, "--connect", hub.listen[0], "--duration", "4")
+    assert out.returncode == 0
+    assert f"{name}: nothing on " in out.stderr and hub.listen[0] in out.stderr
+
+
+def test_a_tool_that_hears_its_key_says_nothing_of_silence(live: str) -> None:
+    out = tool("echo", "joint_states", "--connect", live, "--duration", "4")
+    assert out.stdout and "nothing on" not in out.stderr

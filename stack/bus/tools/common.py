@@ -6,7 +6,9 @@ import argparse
 import functools
 import os
 import signal
+import sys
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import fields, is_dataclass
 from typing import Any
@@ -41,6 +43,29 @@ def stop_on_signals() -> threading.Event:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     return stop
+
+
+SILENCE_HINT_S = 3.0
+"""After this long with nothing received, a tool says where it listens: else it would print nothing."""
+
+
+class SilenceHint:
+    """One line on stderr if nothing arrives in the first ``after`` seconds: endpoint or key may be wrong."""
+
+    def __init__(self, prog: str, what: str, args: argparse.Namespace, after: float = SILENCE_HINT_S) -> None:
+        where = ", ".join(args.connect) or "no --connect"
+        self.text = (
+            f"{prog}: nothing on {what} after {after:g} s (connected to {where}); check --connect and the "
+            "key (python -m stack.bus.tools.monitor lists the live nodes and the keys with traffic)"
+        )
+        self.deadline = time.monotonic() + after
+        self.said = False
+
+    def check(self, received: int) -> None:
+        """Call in the tool's loop with the count received so far."""
+        if not self.said and received == 0 and time.monotonic() > self.deadline:
+            print(self.text, file=sys.stderr, flush=True)
+            self.said = True
 
 
 def emit(line: str) -> bool:

@@ -21,6 +21,7 @@ import zenoh
 from stack import cli
 from stack.bus.messages import JsonCodec, unpack_attachment
 from stack.bus.tools.common import (
+    SilenceHint,
     check,
     codec_of,
     emit,
@@ -77,8 +78,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     node.session.declare_subscriber(key, samples.put)
     deadline = time.monotonic() + args.duration if args.duration is not None else float("inf")
     printed = 0
+    silence = SilenceHint("echo", key, args)
     try:
         while not stop.is_set() and (args.count is None or printed < args.count):
+            silence.check(printed)
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 break

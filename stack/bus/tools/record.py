@@ -23,6 +23,7 @@ from stack import cli
 from stack.bus.keys import Keys
 from stack.bus.messages import unpack_attachment
 from stack.bus.tools.common import (
+    SilenceHint,
     check,
     codec_of,
     known_topics,
@@ -136,8 +137,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     deadline = time.monotonic() + args.duration if args.duration is not None else float("inf")
     total = 0
+    silence = SilenceHint("record", f"the {node.keys.namespace} topics", args)
     try:
         while not stop.is_set() and (args.count is None or total < args.count):
+            silence.check(total)
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 break
