@@ -21,7 +21,7 @@ from stack.bus.messages import CameraImage
 from stack.bus.node import HelpFormatter, add_run_arguments, configure_logging, stop_on_interrupt
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
-from stack.perception import make_processor
+from stack.perception import ObservationProcessor, make_processor
 from stack.policy.checkpoint import Policy
 from stack.policy.config import TrainConfig
 from stack.policy.env import EnvConfig
@@ -30,8 +30,10 @@ from stack.policy.exceptions import CheckpointError
 from stack.policy.networks import ACT_DIM
 
 
-def load_servable(checkpoint: Path, env: EnvConfig | None = None) -> tuple[Policy, TrainConfig]:
-    """The checkpoint's policy and training config, if it was trained for the task the node serves.
+def load_servable(
+    checkpoint: Path, env: EnvConfig | None = None
+) -> tuple[Policy, TrainConfig, ObservationProcessor]:
+    """The checkpoint's policy, training config and perception, if it was trained for the node's task.
 
     Raises:
         CheckpointError: as ``load_for_eval``, or for a policy of another env, observation size or
@@ -40,9 +42,9 @@ def load_servable(checkpoint: Path, env: EnvConfig | None = None) -> tuple[Polic
     actor, train_config = load_for_eval(checkpoint)
     env = env if env is not None else EnvConfig()
     trained = dataclasses.replace(env, obs_mode=train_config.obs_mode)
-    shape = make_processor(trained.observation_perception).observation_shape
+    processor = make_processor(trained.observation_perception)
     found = {"env_id": train_config.env_id, "obs_shape": tuple(actor.obs_shape), "act_dim": actor.ac.act_dim}
-    wanted = {"env_id": ENV_ID, "obs_shape": tuple(shape), "act_dim": ACT_DIM}
+    wanted = {"env_id": ENV_ID, "obs_shape": tuple(processor.observation_shape), "act_dim": ACT_DIM}
     differing = [
         f"{key} {found[key]!r} (the node needs {wanted[key]!r})" for key in found if found[key] != wanted[key]
     ]
@@ -51,7 +53,7 @@ def load_servable(checkpoint: Path, env: EnvConfig | None = None) -> tuple[Polic
             f"checkpoint {checkpoint} was trained for another task: {'; '.join(differing)}. Serve a "
             f"checkpoint that `python -m stack.policy.train` wrote for {ENV_ID}"
         )
-    return actor, train_config
+    return actor, train_config, processor
 
 
 class CheckpointPolicy:
@@ -61,9 +63,7 @@ class CheckpointPolicy:
         # One image per call: a second thread costs more than it saves, many times more when busy.
         torch.set_num_threads(1)
         self.env = env if env is not None else EnvConfig()
-        self.actor, train_config = load_servable(checkpoint, self.env)
-        trained_env = dataclasses.replace(self.env, obs_mode=train_config.obs_mode)
-        self.processor = make_processor(trained_env.observation_perception)
+        self.actor, train_config, self.processor = load_servable(checkpoint, self.env)
         self.needs_depth = train_config.obs_mode == "rgbd"
         self._started = False
 
