@@ -56,3 +56,14 @@ def running(node: Any, client: Node, duration: float = 60.0) -> Iterator[None]:
         thread.join(10)
         node.close()
         client.close()
+
+
+def assert_a_stop_before_the_run_ends_it(node: Any) -> None:
+    """``node.stop()`` before ``node.run()`` ends that run at once; a later run serves its whole duration."""
+    node.stop()  # e.g. from a signal handler while the driver connects
+    started = time.monotonic()
+    node.run(duration=30.0)
+    assert time.monotonic() - started < 15.0
+    started = time.monotonic()
+    node.run(duration=0.3)
+    assert time.monotonic() - started >= 0.3

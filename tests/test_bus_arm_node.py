@@ -14,7 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 from bus_fakes import HOME, FakeArm, FakeCameraArm, FakeTask
-from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
+from bus_helpers import (
+    assert_a_stop_before_the_run_ends_it,
+    hub_and_peer,
+    running,
+    wait_for_subscriber,
+    wait_until,
+)
 
 from stack.bus.arm_node import (
     ArmNode,
@@ -425,13 +431,7 @@ def test_a_stop_before_the_run_ends_it_at_once() -> None:
     hub, _ = hub_and_peer()
     arm = ArmNode(FakeArm(), ArmNodeConfig(period=0.02), hub)
     try:
-        arm.stop()  # e.g. from a signal handler while the driver connects
-        started = time.monotonic()
-        arm.run(duration=30.0)
-        assert time.monotonic() - started < 15.0
-        started = time.monotonic()
-        arm.run(duration=0.3)  # a later run serves again, for its whole duration
-        assert time.monotonic() - started >= 0.3
+        assert_a_stop_before_the_run_ends_it(arm)
     finally:
         arm.close()
 

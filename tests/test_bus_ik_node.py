@@ -11,7 +11,13 @@ from typing import Any
 import numpy as np
 import pytest
 from bus_fakes import HOME, FakeArm
-from bus_helpers import hub_and_peer, running, wait_for_subscriber, wait_until
+from bus_helpers import (
+    assert_a_stop_before_the_run_ends_it,
+    hub_and_peer,
+    running,
+    wait_for_subscriber,
+    wait_until,
+)
 
 from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode
 from stack.bus.exceptions import Problem
@@ -132,10 +138,4 @@ def test_the_qp_ik_over_the_bus_drives_the_tcp_to_a_target(start_q: np.ndarray) 
 def test_a_stop_before_the_run_ends_it_at_once() -> None:
     hub, _ = hub_and_peer()
     with IkNode(IkQpController(IkConfig()), bus=hub) as ik:
-        ik.stop()
-        started = time.monotonic()
-        ik.run(duration=30.0)
-        assert time.monotonic() - started < 15.0
-        started = time.monotonic()
-        ik.run(duration=0.3)  # a later run serves again, for its whole duration
-        assert time.monotonic() - started >= 0.3
+        assert_a_stop_before_the_run_ends_it(ik)

@@ -39,6 +39,17 @@ def policy_and_client(policy: Any, config: PolicyNodeConfig) -> Iterator[tuple[P
         yield node, client
 
 
+def commands_images_events(client: Node) -> tuple[list[CartesianCommand], Any, Any]:
+    """The commands the client receives, and its image and event publishers, once the node hears them."""
+    commands: list[CartesianCommand] = []
+    client.subscribe(client.keys.cmd_cartesian, CARTESIAN, lambda s: commands.append(s.value))
+    images = client.publisher(client.keys.camera_image, IMAGE)
+    events = client.publisher(client.keys.events, EVENT)
+    assert wait_for_subscriber(client.session, client.keys.camera_image)
+    assert wait_for_subscriber(client.session, client.keys.events)
+    return commands, images, events
+
+
 def frame(value: int, stamp: float) -> CameraImage:
     return CameraImage(np.full((8, 8, 3), value, np.uint8), stamp)
 
@@ -64,12 +75,7 @@ def test_commands_carry_the_frame_stamp_and_depth_is_paired_by_stamp() -> None:
 def test_the_policy_resets_at_the_first_frame_of_an_episode() -> None:
     policy = CountingPolicy()
     with policy_and_client(policy, PolicyNodeConfig()) as (node, client):
-        commands: list[CartesianCommand] = []
-        client.subscribe(client.keys.cmd_cartesian, CARTESIAN, lambda s: commands.append(s.value))
-        images = client.publisher(client.keys.camera_image, IMAGE)
-        events = client.publisher(client.keys.events, EVENT)
-        assert wait_for_subscriber(client.session, client.keys.camera_image)
-        assert wait_for_subscriber(client.session, client.keys.events)
+        commands, images, events = commands_images_events(client)
         images.put(frame(10, 1.0))
         assert wait_until(lambda: len(commands) == 1)
         assert policy.resets == 0
@@ -105,12 +111,7 @@ def test_each_frame_is_seen_once_and_only_in_its_episode() -> None:
     twice); a frame from before the episode's start gets nothing."""
     policy = CountingPolicy()
     with policy_and_client(policy, PolicyNodeConfig()) as (node, client):
-        commands: list[CartesianCommand] = []
-        client.subscribe(client.keys.cmd_cartesian, CARTESIAN, lambda s: commands.append(s.value))
-        images = client.publisher(client.keys.camera_image, IMAGE)
-        events = client.publisher(client.keys.events, EVENT)
-        assert wait_for_subscriber(client.session, client.keys.camera_image)
-        assert wait_for_subscriber(client.session, client.keys.events)
+        commands, images, events = commands_images_events(client)
         events.put({"event": "episode_start", "stamp": 5.0})
         assert wait_until(lambda: node._episode_stamp == 5.0)
         images.put(frame(10, 5.0))
