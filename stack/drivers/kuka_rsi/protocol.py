@@ -49,7 +49,7 @@ _IPOC_WRAP = 2**32
 _SEN_TYPE = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]*")
 _NUMBER = re.compile(r"\s*[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\s*")
 """A decimal number as a KRC writes one: ASCII digits (``float`` takes ``1_0`` and other scripts' digits)."""
-_NATURAL = re.compile(r"\s*[0-9]+\s*")
+_INTEGER = re.compile(r"\s*-?[0-9]+\s*")
 _NATURAL_LIMIT = 2**63
 """Integers the packets carry (IPOC, Delay D) are below this: they are kept in 64-bit fields."""
 
@@ -151,11 +151,11 @@ def _values(element: ET.Element, names: tuple[str, ...]) -> NDArray[np.float64]:
 
 
 def _natural(text: str | None, what: str) -> int:
-    if text is None or not _NATURAL.fullmatch(text):
-        if text is not None and text.strip().startswith("-") and text.strip()[1:].isdigit():
-            raise RsiProtocolError(f"{what} {text.strip()} is negative")
+    if text is None or not _INTEGER.fullmatch(text):
         raise RsiProtocolError(f"{what} {text!r} is not an integer")
     value = int(text)
+    if value < 0:
+        raise RsiProtocolError(f"{what} {value} is negative")
     if value >= _NATURAL_LIMIT:
         raise RsiProtocolError(f"{what} {value} is out of range (at most {_NATURAL_LIMIT - 1})")
     return value
@@ -180,7 +180,7 @@ def parse_rob(data: bytes) -> RobPacket:
     """
     root = _parse_document(data, "Rob")
     found: dict[str, NDArray[np.float64]] = {}
-    delay = 0
+    delay: int | None = None
     for child in root:
         tag = child.tag
         if tag in ("AIPos", "ASPos", "RIst", "RSol"):
@@ -188,9 +188,8 @@ def parse_rob(data: bytes) -> RobPacket:
                 raise RsiProtocolError(f"<Rob> packet has more than one <{tag}>")
             found[tag] = _values(child, AXES if tag[0] == "A" else POSE)
         elif tag == "Delay":
-            if "Delay" in found:
+            if delay is not None:
                 raise RsiProtocolError("<Rob> packet has more than one <Delay>")
-            found["Delay"] = np.zeros(0)
             delay = _natural(child.get("D"), "<Delay D>")
     for tag in ("AIPos", "ASPos"):
         if tag not in found:
@@ -201,7 +200,7 @@ def parse_rob(data: bytes) -> RobPacket:
         ipoc=_ipoc(root),
         aipos=found["AIPos"],
         aspos=found["ASPos"],
-        delay=delay,
+        delay=0 if delay is None else delay,
         rist=found.get("RIst"),
         rsol=found.get("RSol"),
     )
