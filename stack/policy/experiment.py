@@ -219,15 +219,19 @@ def plan_runs(config: ExperimentConfig) -> list[RunSpec]:
     ]
 
 
-def epochs_done(spec: RunSpec) -> int:
-    """Epochs in the run's checkpoint; 0 without one.
+def kept_checkpoint(spec: RunSpec) -> dict[str, Any] | None:
+    """The run's checkpoint from an earlier call, or None.
 
     Raises:
         CheckpointError: the checkpoint is damaged (the message says how to recover).
     """
-    if not spec.checkpoint.exists():
-        return 0
-    return int(load_checkpoint(spec.checkpoint)["epoch"])
+    return load_checkpoint(spec.checkpoint) if spec.checkpoint.exists() else None
+
+
+def epochs_done(spec: RunSpec) -> int:
+    """Epochs in the run's checkpoint; 0 without one (raises as :func:`kept_checkpoint`)."""
+    payload = kept_checkpoint(spec)
+    return int(payload["epoch"]) if payload is not None else 0
 
 
 def _logged_epochs(spec: RunSpec) -> int:
@@ -248,18 +252,19 @@ def train_runs(config: ExperimentConfig, specs: Sequence[RunSpec]) -> None:
     total = config.total_epochs
     todo: list[tuple[RunSpec, bool]] = []
     for spec in specs:
-        done = epochs_done(spec)
+        payload = kept_checkpoint(spec)
+        done = int(payload["epoch"]) if payload is not None else 0
         if done > total:
             raise ExperimentError(
                 f"{spec.checkpoint} holds {done} epochs, more than the {total} asked for; pass --epochs "
                 f"{done} or another --out-dir"
             )
-        if done > 0:
+        if payload is not None:
             # A run kept from an earlier call must be the run this call asks for (a finished one
             # would otherwise be reported under settings it never trained with). Its threads may
             # differ: --jobs sets them, and a finished run's numbers no longer depend on them.
             wanted = parse_args(spec.train_command(config, resume=True)[3:])
-            check_compatible(load_checkpoint(spec.checkpoint), wanted, spec.checkpoint, ("torch_threads",))
+            check_compatible(payload, wanted, spec.checkpoint, ("torch_threads",))
         if done < total:
             todo.append((spec, done > 0))
     bar = tqdm(

@@ -501,17 +501,13 @@ def _run_table(runs: Sequence[RunResult], trials: Sequence[int]) -> str:
 def _best_section(results: ExperimentResults) -> list[str]:
     best = results.best
     most = max(results.trials)
-    if best.successes(most) == 0:
-        chosen = (
-            f"No run grasped in the {most} test episodes, so none is best; the first listed stands for "
-            f"them below: `{best.reward_mode}`, seed {best.seed} (0/{most}), from `{best.run_dir}`."
-        )
-    else:
-        chosen = (
-            f"Chosen by the most successes in the {most} test episodes (fewest steps breaks ties): "
-            f"`{best.reward_mode}`, seed {best.seed} ({best.successes(most)}/{most}), from `{best.run_dir}`."
-        )
-    lines = [chosen]
+    how = (
+        f"No run grasped in the {most} test episodes, so none is best; the first listed stands for them below"
+        if best.successes(most) == 0
+        else f"Chosen by the most successes in the {most} test episodes (fewest steps breaks ties)"
+    )
+    score = f"{best.successes(most)}/{most}"
+    lines = [f"{how}: `{best.reward_mode}`, seed {best.seed} ({score}), from `{best.run_dir}`."]
     if results.shipped:
         lines.append(f"Shipped as `{results.shipped}`.")
     if results.confirmation is not None:
