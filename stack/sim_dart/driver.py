@@ -22,10 +22,13 @@ from stack.sim_dart.config import RGBA, SimConfig
 from stack.sim_dart.exceptions import SimConfigError
 from stack.sim_dart.randomization import DomainSample, add_noise, sample_domain
 from stack.sim_dart.renderer import Renderer
-from stack.sim_dart.world import ArmWorld, Contact, SimState, check_seed, object_height
+from stack.sim_dart.world import ArmWorld, Contact, SimState, check_seed, finite_vector, object_height
 
 START_INSET = 0.01
 """Distance a start away from home keeps from the workspace box's faces [m]."""
+_OFFSET = (
+    "start_offset must be 3 finite values (x, y, z) [m] from the object's centre, or None to start from home"
+)
 
 
 def scene_camera(config: SimConfig) -> CameraModel:
@@ -41,20 +44,6 @@ def wrist_camera(config: SimConfig, world_from_camera: NDArray[np.float64]) -> C
     return CameraModel.from_fov(
         camera.width, camera.height, camera.fov_y, world_from_camera, camera.near, camera.far
     )
-
-
-def _check_offset(start_offset: object) -> NDArray[np.float64]:
-    """``start_offset`` as 3 finite values [m], or a SimConfigError saying what to pass."""
-    try:
-        offset = np.asarray(start_offset, dtype=float)
-    except (TypeError, ValueError):
-        offset = np.full(0, np.nan)
-    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
-        raise SimConfigError(
-            f"start_offset must be 3 finite values (x, y, z) [m] from the object's centre, got "
-            f"{start_offset!r}; pass None to start from home"
-        )
-    return offset
 
 
 @dataclass
@@ -137,7 +126,7 @@ class SimDriver(ArmDriver):
         world = self.world
         if seed is not None:
             seed = check_seed(seed, "reset seed")
-        offset = None if start_offset is None else _check_offset(start_offset)
+        offset = None if start_offset is None else finite_vector(start_offset, 3, _OFFSET)
         self.episode_seed = int(self._seeds.integers(2**31)) if seed is None else seed
         placement, domain, noise = np.random.SeedSequence(self.episode_seed).spawn(3)
         object_xy_yaw = world.sample_object_pose(np.random.default_rng(placement))

@@ -74,18 +74,24 @@ def world_transform(frame: dart.dynamics.Frame) -> NDArray[np.float64]:
     return np.asarray(frame.getTransform().matrix())
 
 
+def finite_vector(values: object, size: int, what: str) -> NDArray[np.float64]:
+    """``values`` as ``size`` finite floats, or a SimConfigError that begins with ``what``."""
+    try:
+        vector = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        vector = np.full(0, np.nan)
+    if vector.shape != (size,) or not np.all(np.isfinite(vector)):
+        raise SimConfigError(f"{what}, got {values!r}")
+    return vector
+
+
 def check_joint_positions(positions: object, name: str) -> NDArray[np.float64]:
     """``positions`` as 6 finite arm joint angles [rad] inside the D-H joint ranges, or a SimConfigError.
 
     The error names the first joint out of its range, its value and the range: the servos would
     otherwise start against a limit (DART's limit constraint throws such a joint back at speed).
     """
-    try:
-        q = np.asarray(positions, dtype=float)
-    except (TypeError, ValueError):
-        raise SimConfigError(f"{name} must be 6 finite joint angles [rad], got {positions!r}") from None
-    if q.shape != (6,) or not np.all(np.isfinite(q)):
-        raise SimConfigError(f"{name} must be 6 finite joint angles [rad], got {q!r}")
+    q = finite_vector(positions, 6, f"{name} must be 6 finite joint angles [rad]")
     outside = np.flatnonzero(np.abs(q) > JOINT_LIMITS)
     if outside.size:
         k = int(outside[0])
