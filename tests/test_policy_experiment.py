@@ -7,13 +7,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from stack.policy import experiment
 from stack.policy.checkpoint import load_checkpoint, load_policy
 from stack.policy.config import NetworkConfig
 from stack.policy.exceptions import PolicyError
 from stack.policy.experiment import ExperimentConfig, RunSpec, main, plan_runs
+from stack.policy.report import RunResult
 from stack.policy.train import parse_args
 
 TESTS = Path(__file__).resolve().parent
@@ -109,7 +112,7 @@ def test_train_command_is_the_trainers_cli_for_the_run(tmp_path):
     assert config.settings()["channels"] == list(NetworkConfig().channels)
 
 
-def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path, capsys):
+def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_path, capsys, monkeypatch):
     shipped = tmp_path / "shipped" / "policy.pt"
     assert main(_args(tmp_path, "--epochs", "1", "--ship", "--ship-path", str(shipped))) == 0
     runs = sorted((tmp_path / "runs").iterdir())
@@ -162,12 +165,27 @@ def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_p
         )
     assert "| sparse" not in (results / "README.md").read_text()
 
-    # Nothing left to do: no run trains again and every test comes from its cache.
+    # Nothing left to do: no run trains again and every test, the confirmation too, comes from its cache.
     stamps = {
         p: p.stat().st_mtime_ns for run in hierarchical for p in (run / "checkpoint.pt", run / "eval.json")
     }
+    report_before = (results / "README.md").read_text()
+    tests_run: list[int] = []
+    real_evaluate = experiment.evaluate
+
+    def counting_evaluate(config):
+        tests_run.append(config.seed)
+        return real_evaluate(config)
+
+    monkeypatch.setattr("stack.policy.experiment.evaluate", counting_evaluate)
     assert main(_args(tmp_path, "--epochs", "2", modes=("hierarchical",))) == 0
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert tests_run == []
+    assert (results / "README.md").read_text() == report_before
+    # Another confirmation seed is another test: the best run is tested again, the others are not.
+    assert main(_args(tmp_path, "--epochs", "2", "--confirm-seed", "2", modes=("hierarchical",))) == 0
+    assert tests_run == [2]
+    assert json.loads((results / "summary.json").read_text())["confirmation"]["seed"] == 2
 
     # Kept runs must be the runs asked for: other settings are refused by name, other threads not.
     capsys.readouterr()
@@ -239,3 +257,40 @@ def test_the_report_goes_beside_the_runs_unless_told(tmp_path):
     """A smoke run from the checkout must not overwrite the published report under docs/results."""
     assert ExperimentConfig(out_dir=tmp_path / "runs").report_path == tmp_path / "runs" / "report"
     assert ExperimentConfig(report_dir=tmp_path / "r").report_path == tmp_path / "r"
+
+
+def test_the_confirmation_is_tested_again_when_its_checkpoint_or_figures_changed(tmp_path, monkeypatch):
+    run_dir = tmp_path / "runs" / "hierarchical-seed0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"weights")
+    config = ExperimentConfig(out_dir=tmp_path / "runs", report_dir=tmp_path / "report")
+    best = RunResult("hierarchical", 0, run_dir, [], {})
+    tests_run: list[Path] = []
+
+    class Report:
+        def __init__(self, out: Path) -> None:
+            out.mkdir(parents=True, exist_ok=True)
+            self.png = out / "joint_angles.png"
+            self.png.write_bytes(b"figure %d" % len(tests_run))
+
+        def to_json(self) -> dict[str, Any]:
+            return {"successes": 1, "figures": {"joint_angles": str(self.png), "gif": None, "note": None}}
+
+    def fake_evaluate(eval_config):
+        tests_run.append(eval_config.checkpoint)
+        return Report(eval_config.out)
+
+    monkeypatch.setattr("stack.policy.experiment.evaluate", fake_evaluate)
+    assert experiment.confirm_best(config, best)["successes"] == 1
+    assert experiment.confirm_best(config, best)["successes"] == 1
+    assert len(tests_run) == 1  # the second came from confirm.json
+    png = tmp_path / "report" / "joint_angles.png"
+    png.write_bytes(b"another run's figure")
+    experiment.confirm_best(config, best)
+    png.unlink()
+    experiment.confirm_best(config, best)
+    (run_dir / "checkpoint.pt").write_bytes(b"trained further")
+    experiment.confirm_best(config, best)
+    experiment.confirm_best(dataclasses.replace(config, baselines=False), best)
+    assert len(tests_run) == 5
+    assert png.read_bytes() == b"figure 5"  # the last test wrote it

@@ -7,7 +7,8 @@
 2. Test: every run on the same held-out episodes (``eval_seed``, the paper's 10/30/50 trials),
    cached in the run's ``eval.json`` while its checkpoint is unchanged.
 3. Pick the run with the most successes and test it again on other held-out episodes
-   (``confirm_seed``) beside the random and scripted baselines, with Figure 4 and the GIF.
+   (``confirm_seed``) beside the random and scripted baselines, with Figure 4 and the GIF; cached
+   in the run's ``confirm.json`` while its checkpoint, the test and the figures are unchanged.
 4. Report: ``report_dir/README.md`` (tables beside the paper's, 95% intervals, findings),
    ``reward_curves.png`` (Figure 2), ``summary.json``; with ``--ship`` the best checkpoint is
    copied to ``stack/policy/shipped/policy.pt``.
@@ -45,6 +46,9 @@ MAX_SHIPPED_BYTES = 10 * 1024 * 1024
 """Largest checkpoint that ``--ship`` copies into the package [bytes]."""
 TRAIN_LOG = "train.log"
 EVAL_JSON = "eval.json"
+CONFIRM_JSON = "confirm.json"
+FIGURES = ("joint_angles", "gif")
+"""Keys of an evaluation's ``figures`` that name written files (``note`` says why one is missing)."""
 
 
 class ExperimentError(PolicyError):
@@ -323,6 +327,23 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _cached(cache: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """What ``cache`` holds under ``key``; None if it is absent, unreadable or for another key."""
+    try:
+        stored = json.loads(cache.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not isinstance(stored, dict) or stored.get("key") != key or "evaluation" not in stored:
+        return None
+    return stored
+
+
+def _store(cache: Path, stored: dict[str, Any]) -> None:
+    tmp = cache.with_name(f".{cache.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(stored, indent=2) + "\n")
+    os.replace(tmp, cache)
+
+
 def evaluate_run(config: ExperimentConfig, spec: RunSpec) -> dict[str, Any]:
     """The run's test on ``config.eval_seed`` (JSON object), from its ``eval.json`` when still valid."""
     key = {
@@ -331,13 +352,9 @@ def evaluate_run(config: ExperimentConfig, spec: RunSpec) -> dict[str, Any]:
         "seed": config.eval_seed,
     }
     cache = spec.run_dir / EVAL_JSON
-    if cache.exists():
-        try:
-            stored = json.loads(cache.read_text())
-        except json.JSONDecodeError:
-            stored = {}
-        if stored.get("key") == key:
-            return dict(stored["evaluation"])
+    stored = _cached(cache, key)
+    if stored is not None:
+        return dict(stored["evaluation"])
     report = evaluate(
         EvalConfig(
             checkpoint=spec.checkpoint,
@@ -349,7 +366,51 @@ def evaluate_run(config: ExperimentConfig, spec: RunSpec) -> dict[str, Any]:
         )
     )
     data = report.to_json()
-    cache.write_text(json.dumps({"key": key, "evaluation": data}, indent=2) + "\n")
+    _store(cache, {"key": key, "evaluation": data})
+    return data
+
+
+def _figure_hashes(figures: dict[str, Any]) -> dict[str, str | None]:
+    """sha256 of each written figure (``joint_angles``, ``gif``); None for one missing on disk."""
+    return {
+        name: (_sha256(Path(path)) if Path(path).is_file() else None)
+        for name, path in figures.items()
+        if name in FIGURES and path
+    }
+
+
+def confirm_best(config: ExperimentConfig, best: RunResult) -> dict[str, Any]:
+    """The best run's second test (``config.confirm_seed``, baselines, figures in the report folder).
+
+    From the run's ``confirm.json`` while the checkpoint, the test's settings, the report folder and
+    the figures written there are unchanged; a rerun of a finished experiment tests nothing again.
+    """
+    checkpoint = best.run_dir / CHECKPOINT
+    report_dir = config.report_path
+    key = {
+        "checkpoint_sha256": _sha256(checkpoint),
+        "trials": list(config.eval_trials),
+        "seed": config.confirm_seed,
+        "baselines": config.baselines,
+        "report_dir": str(report_dir.resolve()),
+    }
+    cache = best.run_dir / CONFIRM_JSON
+    stored = _cached(cache, key)
+    if stored is not None and stored.get("figure_sha256") == _figure_hashes(stored["evaluation"]["figures"]):
+        return dict(stored["evaluation"])
+    report = evaluate(
+        EvalConfig(
+            checkpoint=checkpoint,
+            trials=config.eval_trials,
+            seed=config.confirm_seed,
+            baselines=config.baselines,
+            out=report_dir,
+            figures=True,
+            progress=config.progress,
+        )
+    )
+    data = report.to_json()
+    _store(cache, {"key": key, "evaluation": data, "figure_sha256": _figure_hashes(data["figures"])})
     return data
 
 
@@ -419,21 +480,11 @@ def run_experiment(config: ExperimentConfig, command: str = "python -m stack.pol
     most = max(config.eval_trials)
     best = pick_best(runs, most)
     report_dir = config.report_path
-    confirmation = evaluate(
-        EvalConfig(
-            checkpoint=best.run_dir / CHECKPOINT,
-            trials=config.eval_trials,
-            seed=config.confirm_seed,
-            baselines=config.baselines,
-            out=report_dir,
-            figures=True,
-            progress=config.progress,
-        )
-    )
+    confirmation = confirm_best(config, best)
     # The report sits beside the figures: link them by file name.
     figures = {
-        key: (Path(value).name if value and key in ("joint_angles", "gif") else value)
-        for key, value in confirmation.figures.items()
+        key: (Path(value).name if value and key in FIGURES else value)
+        for key, value in confirmation["figures"].items()
     }
     shipped = None
     if config.ship:
@@ -442,7 +493,7 @@ def run_experiment(config: ExperimentConfig, command: str = "python -m stack.pol
             "reward_mode": best.reward_mode,
             "seed": best.seed,
             "test": best.cell(most),
-            "confirmation": {k: v for k, v in confirmation.to_json().items() if k != "episodes"},
+            "confirmation": {k: v for k, v in confirmation.items() if k != "episodes"},
             "settings": config.settings(),
             "command": command,
         }
@@ -453,7 +504,7 @@ def run_experiment(config: ExperimentConfig, command: str = "python -m stack.pol
         trials=config.eval_trials,
         eval_seed=config.eval_seed,
         best=best,
-        confirmation=confirmation.to_json(),
+        confirmation=confirmation,
         confirm_seed=config.confirm_seed,
         settings=config.settings(),
         command=command,
