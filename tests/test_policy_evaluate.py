@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import subprocess
 from pathlib import Path
@@ -10,6 +11,7 @@ from cli_helpers import run_module
 from PIL import Image
 
 from stack.policy import evaluate as evaluate_module
+from stack.policy.checkpoint import load_checkpoint, save_checkpoint
 from stack.policy.config import PPOConfig, TrainConfig
 from stack.policy.evaluate import (
     EVAL_SEED_BASE,
@@ -267,3 +269,35 @@ def test_joint_positions_come_from_the_task_envs_arm_driver():
     finally:
         env.close()
     assert joint_positions(point_env.PointTargetEnv(), {}) is None
+
+
+@dataclasses.dataclass(frozen=True)
+class PointSettings:
+    step: float
+
+
+def test_a_test_in_an_env_with_other_settings_says_which(checkpoint, tmp_path, capsys):
+    def make_env(step: float):
+        def make():
+            env = JointPointEnv()
+            env.config = PointSettings(step)  # settings as the task env has them (the point env has none)
+            return env
+
+        return make
+
+    config = EvalConfig(checkpoint=checkpoint, trials=(2,), seed=3, baselines=False, out=None, progress=False)
+    payload = load_checkpoint(checkpoint)
+    assert payload["env"] is None  # trained without settings: nothing to compare
+    evaluate(config, make_env=make_env(0.3))
+    assert "other settings" not in capsys.readouterr().err
+    payload["env"] = {"step": "0.25"}
+    recorded = tmp_path / "recorded.pt"
+    save_checkpoint(recorded, payload)
+    evaluate(dataclasses.replace(config, checkpoint=recorded), make_env=make_env(0.25))
+    assert "other settings" not in capsys.readouterr().err
+    evaluate(dataclasses.replace(config, checkpoint=recorded), make_env=make_env(0.3))
+    err = capsys.readouterr().err
+    assert (
+        f"warning: checkpoint {recorded} was trained in an env with other settings (step: 0.25 -> 0.3)"
+        in (err)
+    )

@@ -15,13 +15,13 @@ import stack
 from stack.bus import ik_node
 from stack.bus.launch import NodeProcess
 from stack.policy import launch
-from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint
+from stack.policy.checkpoint import env_record, load_checkpoint, load_policy, save_checkpoint
 from stack.policy.config import TrainConfig
 from stack.policy.env import EnvConfig
 from stack.policy.evaluate import episode_seeds
 from stack.policy.exceptions import CheckpointError
 from stack.policy.launch import ClosedLoop, node_commands
-from stack.policy.serve import load_servable
+from stack.policy.serve import CheckpointPolicy, load_servable
 from stack.policy.train import train
 
 
@@ -155,3 +155,20 @@ def test_a_clean_run_removes_its_temporary_logs(checkpoint, tmp_path, monkeypatc
     assert launch.main(["--checkpoint", str(checkpoint), "--episodes", "1"]) == 0
     assert "kept if the run fails" in capsys.readouterr().out
     assert not list(tmp_path.glob("stack-loop-*"))
+
+
+def test_a_run_keeps_its_envs_settings_and_serve_says_where_they_differ(checkpoint, tmp_path, capsys):
+    payload = load_checkpoint(checkpoint)
+    trained_in = env_record(gym.make(stack.ENV_ID, reward_mode=payload["config"]["reward_mode"]))
+    assert payload["env"] == trained_in
+    assert trained_in is not None and trained_in["camera"] == "'wrist'"
+    assert "sim.wrist_camera.width" in trained_in and "max_step_m" in trained_in
+    CheckpointPolicy(checkpoint)
+    assert "other settings" not in capsys.readouterr().err
+    payload["env"] = {**trained_in, "max_step_m": "0.03", "camera": "'scene'"}
+    moved = tmp_path / "moved.pt"
+    save_checkpoint(moved, payload)
+    CheckpointPolicy(moved)
+    err = capsys.readouterr().err
+    assert f"checkpoint {moved} was trained in an env with other settings" in err
+    assert "camera: 'scene' -> 'wrist'; max_step_m: 0.03 -> 0.04" in err

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import get_args
 
+import gymnasium as gym
 import numpy as np
 import point_env
 import pytest
@@ -463,3 +464,33 @@ def test_ctrl_c_says_where_the_run_is_and_how_to_continue_it(tmp_path):
     assert run.returncode == 130
     assert "interrupted; epoch " in err and "the same command with --resume continues it" in err
     assert "Traceback" not in err
+
+
+@dataclasses.dataclass(frozen=True)
+class PointSettings:
+    step: float = point_env.STEP
+    reach: float = point_env.REACH
+
+
+def _point_env_with(settings: PointSettings):
+    def make() -> gym.Env:
+        env = point_env.PointTargetEnv(reward_mode="dense")
+        env.config = settings  # what env_record reads, as on the task env
+        return env
+
+    return make
+
+
+def test_a_run_keeps_its_envs_settings_and_will_not_resume_in_other_ones(tmp_path):
+    train(_config(tmp_path), make_env=_point_env_with(PointSettings()))
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["env"] == {"step": "0.25", "reach": "0.2"}
+    with pytest.raises(CheckpointError, match=r"other settings \(step: 0.25 -> 0.3\).*--init-from"):
+        train(_config(tmp_path, epochs=2, resume=True), make_env=_point_env_with(PointSettings(step=0.3)))
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["epoch"] == 1
+    resumed = train(_config(tmp_path, epochs=2, resume=True), make_env=_point_env_with(PointSettings()))
+    assert [r["epoch"] for r in resumed.rows] == [1, 2]
+    # A run without settings to keep (the point env has none) records none and checks none.
+    plain = tmp_path / "plain"
+    train(_config(plain))
+    assert load_checkpoint(plain / "checkpoint.pt")["env"] is None
+    train(_config(plain, epochs=2, resume=True), make_env=_point_env_with(PointSettings()))

@@ -5,12 +5,15 @@ A checkpoint is one ``torch.save`` file holding plain values only, so it loads w
 number of completed epochs, the network and optimiser states, every random state (python, torch,
 the action sampler), the per-epoch log rows and the number format the updates ran in
 (``update_dtype``; ``--ppo.precision auto`` means bf16 on some CPUs and float32 on others, and a
-resumed run keeps its checkpoint's). Env states need no saving: every epoch starts with env resets
-seeded from (seed, epoch).
+resumed run keeps its checkpoint's), and the settings of the env it was trained in (``env``: its
+cameras, physics, perception, action scale, ...; see :func:`env_record`), so that a test, a served
+policy or a resumed run in an env with other settings says so. Env states need no saving: every
+epoch starts with env resets seeded from (seed, epoch).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import random
@@ -270,6 +273,57 @@ def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+def settings_record(config: Any) -> dict[str, str]:
+    """A dataclass config as flat ``{"sim.physics.time_step": "0.001", ...}`` pairs, each value's repr."""
+    flat = _flatten(dataclasses.asdict(config))
+    return {key: repr(v.tolist() if isinstance(v, np.ndarray) else v) for key, v in flat.items()}
+
+
+def env_record(env: Any) -> dict[str, str] | None:
+    """The settings of ``env`` to keep with its policy, as :func:`settings_record`.
+
+    They are its ``unwrapped.config``, a dataclass in ``stack.policy.env.ArmGraspEnv``; None for an
+    env without one.
+    """
+    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    if not dataclasses.is_dataclass(config) or isinstance(config, type):
+        return None
+    return settings_record(config)
+
+
+def env_differences(trained: dict[str, str] | None, now: dict[str, str] | None) -> str:
+    """``"setting: trained -> now; ..."`` for the env settings that differ, the first 8 of them.
+
+    Empty where none differs or either record is unknown.
+    """
+    if trained is None or now is None:
+        return ""
+    changes = [
+        f"{key}: {trained.get(key, '(absent)')} -> {now.get(key, '(absent)')}"
+        for key in sorted(trained.keys() | now.keys())
+        if trained.get(key) != now.get(key)
+    ]
+    more = f"; and {len(changes) - 8} more" if len(changes) > 8 else ""
+    return "; ".join(changes[:8]) + more
+
+
+def recorded_env(payload: dict[str, Any], path: Path) -> dict[str, str] | None:
+    """The checkpoint's ``env`` record; None for a checkpoint written before runs kept one.
+
+    Raises:
+        CheckpointError: the record is not a dict of strings.
+    """
+    record = payload.get("env")
+    if record is None:
+        return None
+    if not isinstance(record, dict) or not all(isinstance(v, str) for v in record.values()):
+        raise CheckpointError(
+            f"checkpoint {path}: its env record is a {type(record).__name__}, not the settings a run of "
+            "`python -m stack.policy.train` writes; the file was written by something else"
+        )
+    return {str(key): value for key, value in record.items()}
+
+
 class Policy:
     """The trained actor as a function: one observation in, the deterministic action out.
 
@@ -277,9 +331,11 @@ class Policy:
     the action box [-1, 1] (what the env would apply). ``policy.batch(obs)`` does (B, 4, 84, 84).
     """
 
-    def __init__(self, ac: ActorCritic) -> None:
+    def __init__(self, ac: ActorCritic, env: dict[str, str] | None = None) -> None:
         self.ac = ac.eval()
         self.obs_shape = ac.obs_shape
+        self.env = env
+        """The settings of the env it was trained in (:func:`env_record`); None where not recorded."""
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.batch(np.asarray(obs)[None])[0]
@@ -297,4 +353,5 @@ def load_policy(path: Path) -> Policy:
         CheckpointError: as :func:`load_checkpoint`, or when the weights do not fit the stored config.
     """
     path = Path(path)
-    return Policy(build_actor_critic(load_checkpoint(path, "load"), path))
+    payload = load_checkpoint(path, "load")
+    return Policy(build_actor_critic(payload, path), recorded_env(payload, path))

@@ -34,7 +34,15 @@ from tqdm import tqdm
 
 from stack import cli
 from stack.drivers.interface import ArmDriver
-from stack.policy.checkpoint import Policy, build_actor_critic, checkpoint_config, load_checkpoint
+from stack.policy.checkpoint import (
+    Policy,
+    build_actor_critic,
+    checkpoint_config,
+    env_differences,
+    env_record,
+    load_checkpoint,
+    recorded_env,
+)
 from stack.policy.config import ObsMode, RewardMode, TrainConfig
 from stack.policy.exceptions import CheckpointError, InvalidConfig, PolicyError
 from stack.policy.report import PAPER_TRIALS, eval_table, joint_angle_figure, write_gif
@@ -451,9 +459,11 @@ def evaluate(
     controllers: dict[str, ControllerFactory] = {}
     labels: dict[str, str] = {}
     checkpoint: Path | None = None
+    trained_env: dict[str, str] | None = None
     if config.policy:
         checkpoint = Path(config.checkpoint)
         policy, train_config = load_for_eval(checkpoint)
+        trained_env = policy.env
         controllers[POLICY_ROW] = lambda env, seed: PolicyController(policy)
         labels[POLICY_ROW] = f"PPO {train_config.reward_mode} (seed {train_config.seed})"
     if config.baselines:
@@ -475,6 +485,8 @@ def evaluate(
 
     figures = config.figures and config.out is not None
     env = (make_env or _env_factory(env_id, reward_mode, obs_mode, figures))()
+    if config.policy:
+        warn_env_changes(trained_env, env_record(env), f"checkpoint {checkpoint}", "testing it in this one")
     recorder = Recorder(obs_mode) if figures else None
     rows: dict[str, list[Episode]] = {}
     try:
@@ -497,6 +509,21 @@ def evaluate(
     return report
 
 
+def warn_env_changes(
+    trained: dict[str, str] | None, now: dict[str, str] | None, what: str, consequence: str
+) -> None:
+    """Say on stderr which env settings differ from those a policy was ``trained`` in.
+
+    A camera moved, another action scale: a policy learns its env, and acts on another's frames blindly.
+    """
+    changes = env_differences(trained, now)
+    if changes:
+        print(
+            f"warning: {what} was trained in an env with other settings ({changes}); {consequence}",
+            file=sys.stderr,
+        )
+
+
 def load_for_eval(path: Path) -> tuple[Policy, TrainConfig]:
     """The checkpoint's deterministic policy and its training config.
 
@@ -517,7 +544,7 @@ def load_for_eval(path: Path) -> tuple[Policy, TrainConfig]:
             "`python -m stack.policy.train`"
         )
     payload = load_checkpoint(path, "load")
-    return Policy(build_actor_critic(payload, path)), checkpoint_config(payload)
+    return Policy(build_actor_critic(payload, path), recorded_env(payload, path)), checkpoint_config(payload)
 
 
 def write_outputs(report: EvalReport, recorder: Recorder | None, out: Path) -> None:

@@ -22,10 +22,10 @@ from stack.bus.node import HelpFormatter, add_run_arguments, configure_logging, 
 from stack.bus.policy_node import PolicyNode, PolicyNodeConfig
 from stack.bus.session import add_bus_arguments, bus_config_from_args
 from stack.perception import ObservationProcessor, make_processor
-from stack.policy.checkpoint import Policy
+from stack.policy.checkpoint import Policy, settings_record
 from stack.policy.config import TrainConfig
 from stack.policy.env import EnvConfig
-from stack.policy.evaluate import SHIPPED_CHECKPOINT, load_for_eval
+from stack.policy.evaluate import SHIPPED_CHECKPOINT, load_for_eval, warn_env_changes
 from stack.policy.exceptions import CheckpointError
 from stack.policy.networks import ACT_DIM
 
@@ -64,6 +64,16 @@ class CheckpointPolicy:
         torch.set_num_threads(1)
         self.env = env if env is not None else EnvConfig()
         self.actor, train_config, self.processor = load_servable(checkpoint, self.env)
+        # The node scales actions and makes observations as this env does; say where it differs.
+        serving = dataclasses.replace(
+            self.env, reward_mode=train_config.reward_mode, obs_mode=train_config.obs_mode
+        )
+        warn_env_changes(
+            self.actor.env,
+            settings_record(serving),
+            f"checkpoint {checkpoint}",
+            "serving it with this env's action scale and perception",
+        )
         self.needs_depth = train_config.obs_mode == "rgbd"
         self._started = False
 

@@ -40,8 +40,11 @@ from stack.policy.checkpoint import (
     build_actor_critic,
     check_compatible,
     checkpoint_config,
+    env_differences,
+    env_record,
     load_checkpoint,
     load_state,
+    recorded_env,
     recorded_update_dtype,
     restore_rng,
     rng_state,
@@ -161,6 +164,8 @@ class SingleEnv:
 
     def __init__(self, make_env: EnvFactory) -> None:
         self.env = make_env()
+        self.first = self.env
+        """Env 0 (the only one)."""
         self.num_envs = 1
         self.observation_space = self.env.observation_space
         self.action_space = self.env.action_space
@@ -195,6 +200,8 @@ class VectorEnvs:
         # Only the success flag crosses the pipes: the parent gathers every info entry while the
         # workers wait.
         self.envs = make_vector_env(make_env, num_envs, info_keys=("is_success",))
+        self.first = self.envs.env
+        """Env 0, the one in this process."""
         self.num_envs = num_envs
         self.observation_space = self.envs.single_observation_space
         self.action_space = self.envs.single_action_space
@@ -363,6 +370,8 @@ class Trainer:
         self.ppo = PPO(self.ac, config.ppo)
         self.start_epoch = 0
         self.rows: list[dict[str, Any]] = []
+        self.env: dict[str, str] | None = None
+        """The env's settings, kept in each checkpoint (``env_record``); None for an env without them."""
         if config.resume:
             self._resume()
         elif self.checkpoint_path.exists():
@@ -394,6 +403,7 @@ class Trainer:
         load_state(self.ppo.pi_optimizer, payload["pi_optimizer"], self.checkpoint_path)
         load_state(self.ppo.v_optimizer, payload["v_optimizer"], self.checkpoint_path)
         restore_rng(payload["rng"], self.sampler)
+        self.env = recorded_env(payload, self.checkpoint_path)
         self.start_epoch = int(payload["epoch"])
         self.rows = [dict(row) for row in payload["log_rows"]]
 
@@ -440,6 +450,7 @@ class Trainer:
         )
         try:
             check_spaces(envs.observation_space, envs.action_space, config.env_id)
+            self._check_env(env_record(envs.first))
             buffer = PPOBuffer(
                 OBS_SHAPE, ACT_DIM, steps // envs.num_envs, envs.num_envs, config.ppo.gamma, config.ppo.lam
             )
@@ -613,8 +624,20 @@ class Trainer:
                 "rng": rng_state(self.sampler),
                 "log_rows": self.rows,
                 "update_dtype": dtype_name(self.ppo.dtype),
+                "env": self.env,
             },
         )
+
+    def _check_env(self, now: dict[str, str] | None) -> None:
+        """Keep the env's settings for the checkpoint; refuse to resume a run in an env with others."""
+        changes = env_differences(self.env, now) if self.start_epoch else ""
+        if changes:
+            raise CheckpointError(
+                f"{self.checkpoint_path} was trained in an env with other settings ({changes}); resuming "
+                "it here would not give the unbroken run's result. Resume it with the code it began "
+                "with, or start a new run from its networks with --init-from"
+            )
+        self.env = now
 
 
 def train(config: TrainConfig, make_env: EnvFactory | None = None) -> TrainResult:
