@@ -277,13 +277,15 @@ class PointSettings:
 
 
 def test_a_test_in_an_env_with_other_settings_says_which(checkpoint, tmp_path, capsys):
-    def make_env(step: float):
-        def make():
-            env = JointPointEnv()
-            env.config = PointSettings(step)  # settings as the task env has them (the point env has none)
-            return env
+    class SettingsPointEnv(JointPointEnv):
+        """With settings of its own in ``config``, as the task env has (the point env has none)."""
 
-        return make
+        def __init__(self, step: float) -> None:
+            super().__init__()
+            self.config = PointSettings(step)
+
+    def make_env(step: float):
+        return lambda: SettingsPointEnv(step)
 
     config = EvalConfig(checkpoint=checkpoint, trials=(2,), seed=3, baselines=False, out=None, progress=False)
     payload = load_checkpoint(checkpoint)

@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 from typing import get_args
 
-import gymnasium as gym
 import numpy as np
 import point_env
 import pytest
@@ -472,13 +471,16 @@ class PointSettings:
     reach: float = point_env.REACH
 
 
-def _point_env_with(settings: PointSettings):
-    def make() -> gym.Env:
-        env = point_env.PointTargetEnv(reward_mode="dense")
-        env.config = settings  # what env_record reads, as on the task env
-        return env
+class SettingsPointEnv(point_env.PointTargetEnv):
+    """The point env with settings of its own in ``config``, where env_record reads the task env's."""
 
-    return make
+    def __init__(self, settings: PointSettings) -> None:
+        super().__init__(reward_mode="dense")
+        self.config = settings
+
+
+def _point_env_with(settings: PointSettings):
+    return lambda: SettingsPointEnv(settings)
 
 
 def test_a_run_keeps_its_envs_settings_and_will_not_resume_in_other_ones(tmp_path):
