@@ -193,6 +193,13 @@ def test_experiment_trains_tests_reports_ships_and_resumes(tmp_path, point_env_p
     assert "steps_per_epoch = 64 in the checkpoint, 128 now" in capsys.readouterr().err
     assert main(_args(tmp_path, "--epochs", "2", "--torch-threads", "2", modes=("hierarchical",))) == 0
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    # An unfinished run goes on with the threads it began with (they change its numbers).
+    sparse = tmp_path / "runs" / "sparse-seed0"
+    assert load_checkpoint(sparse / "checkpoint.pt")["config"]["torch_threads"] == 1
+    other_threads = _args(tmp_path, "--epochs", "2", "--torch-threads", "2", modes=("sparse",), seeds=("0",))
+    assert main(other_threads) == 0
+    assert load_checkpoint(sparse / "checkpoint.pt")["epoch"] == 2
+    assert load_checkpoint(sparse / "checkpoint.pt")["config"]["torch_threads"] == 1
 
 
 def test_a_failed_run_names_its_log_and_stops_before_the_report(tmp_path, point_env_path, capsys):

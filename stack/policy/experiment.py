@@ -35,7 +35,13 @@ from typing import Any
 from tqdm import tqdm
 
 from stack import cli
-from stack.policy.checkpoint import check_compatible, load_checkpoint, load_policy, recorded_update_dtype
+from stack.policy.checkpoint import (
+    check_compatible,
+    checkpoint_config,
+    load_checkpoint,
+    load_policy,
+    recorded_update_dtype,
+)
 from stack.policy.config import ObsMode, PresetName, RewardMode, get_preset
 from stack.policy.evaluate import SHIPPED_CHECKPOINT, EvalConfig, evaluate
 from stack.policy.exceptions import InvalidConfig, PolicyError
@@ -179,8 +185,11 @@ class RunSpec:
     def checkpoint(self) -> Path:
         return self.run_dir / CHECKPOINT
 
-    def train_command(self, config: ExperimentConfig, resume: bool) -> list[str]:
-        """The ``python -m stack.policy.train`` command line of this run."""
+    def train_command(self, config: ExperimentConfig, resume: bool, threads: int | None = None) -> list[str]:
+        """The ``python -m stack.policy.train`` command line of this run.
+
+        ``threads``: its torch threads, by default ``config.threads``.
+        """
         command = [
             sys.executable,
             "-m",
@@ -194,7 +203,7 @@ class RunSpec:
             "--out-dir",
             str(self.run_dir),
             "--torch-threads",
-            str(config.threads),
+            str(threads or config.threads),
             "--no-progress",
             "--tensorboard" if config.tensorboard else "--no-tensorboard",
         ]
@@ -254,7 +263,7 @@ def train_runs(config: ExperimentConfig, specs: Sequence[RunSpec]) -> None:
         ExperimentError: one or more runs failed (after the others finished), naming their logs.
     """
     total = config.total_epochs
-    todo: list[tuple[RunSpec, bool]] = []
+    todo: list[tuple[RunSpec, bool, int | None]] = []
     for spec in specs:
         payload = kept_checkpoint(spec)
         done = int(payload["epoch"]) if payload is not None else 0
@@ -270,10 +279,12 @@ def train_runs(config: ExperimentConfig, specs: Sequence[RunSpec]) -> None:
             wanted = parse_args(spec.train_command(config, resume=True)[3:])
             check_compatible(payload, wanted, spec.checkpoint, ("torch_threads",))
         if done < total:
-            todo.append((spec, done > 0))
+            # A killed run goes on with the threads it began with: they change its numbers.
+            threads = checkpoint_config(payload).torch_threads if payload is not None else None
+            todo.append((spec, done > 0, threads))
     bar = tqdm(
         total=total * len(specs),
-        initial=total * (len(specs) - len(todo)) + sum(_logged_epochs(s) for s, _ in todo),
+        initial=total * (len(specs) - len(todo)) + sum(_logged_epochs(s) for s, _, _ in todo),
         unit="epoch",
         desc="training",
         disable=not config.progress,
@@ -284,11 +295,11 @@ def train_runs(config: ExperimentConfig, specs: Sequence[RunSpec]) -> None:
     try:
         while todo or running:
             while todo and len(running) < config.jobs:
-                spec, resume = todo.pop(0)
+                spec, resume, threads = todo.pop(0)
                 spec.run_dir.mkdir(parents=True, exist_ok=True)
                 with open(spec.run_dir / TRAIN_LOG, "ab") as log:
                     process = subprocess.Popen(
-                        spec.train_command(config, resume), stdout=log, stderr=subprocess.STDOUT
+                        spec.train_command(config, resume, threads), stdout=log, stderr=subprocess.STDOUT
                     )
                 running[process] = spec
             time.sleep(config.poll_s if running else 0.0)
@@ -297,7 +308,7 @@ def train_runs(config: ExperimentConfig, specs: Sequence[RunSpec]) -> None:
                 if process.returncode != 0 or epochs_done(spec) != total:
                     failures.append(_failure(spec, process.returncode))
             logged = total * (len(specs) - len(todo) - len(running)) + sum(
-                _logged_epochs(s) for s in [*running.values(), *(s for s, _ in todo)]
+                _logged_epochs(s) for s in [*running.values(), *(s for s, _, _ in todo)]
             )
             if logged > bar.n:
                 bar.update(logged - bar.n)
