@@ -105,6 +105,98 @@ def test_read_before_open_and_bad_config(video: Path) -> None:
     assert CameraConfig(source="2").kind == "device" and CameraConfig(source="http://cam/x").kind == "url"
 
 
+class FakeCapture:
+    """A ``cv2.VideoCapture`` that delivers ``image`` again and again, as a camera does."""
+
+    def __init__(self, image: np.ndarray) -> None:
+        self.image = image
+
+    def isOpened(self) -> bool:  # OpenCV's name
+        return True
+
+    def read(self) -> tuple[bool, np.ndarray]:
+        return True, self.image.copy()
+
+    def get(self, prop: int) -> float:
+        return 0.0
+
+    def release(self) -> None:
+        pass
+
+
+def test_refuses_frames_of_more_than_8_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A 16-bit Y16 frame (a depth or IR camera, CONVERT_RGB off) would wrap: 1000 would become 232."""
+    y16 = np.full((480, 640), 1000, np.uint16)
+    monkeypatch.setattr(cv2, "VideoCapture", lambda *args: FakeCapture(y16))
+    with (
+        VideoCaptureSource(CameraConfig(source="0")) as cam,
+        pytest.raises(CameraError, match=r"delivers uint16 frames \(16 bits.*8-bit colour or gray"),
+    ):
+        cam.read()
+    # An 8-bit gray frame, as V4L2 GREY delivers it with CONVERT_RGB off, is taken.
+    grey = np.full((480, 640, 1), 200, np.uint8)
+    monkeypatch.setattr(cv2, "VideoCapture", lambda *args: FakeCapture(grey))
+    with VideoCaptureSource(CameraConfig(source="0")) as cam:
+        frame = cam.read()
+    assert frame is not None and frame.image.shape == (84, 84, 3)
+    assert (frame.image == 200).all()
+
+
+@pytest.mark.parametrize("size", [(640, 480), (480, 640)], ids=["landscape", "portrait"])
+def test_crops_the_centre_to_the_output_aspect_ratio(tmp_path: Path, size: tuple[int, int]) -> None:
+    """A centred square in a 640x480 frame stays square in the 84x84 image, as in the simulator's."""
+    width, height = size
+    path = tmp_path / "wide.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 25.0, size)
+    assert writer.isOpened()
+    frame = np.zeros((height, width, 3), np.uint8)
+    side = 240  # half the short side: 42 px of the 84
+    top, left = (height - side) // 2, (width - side) // 2
+    frame[top : top + side, left : left + side] = 255
+    writer.write(frame)
+    writer.release()
+    with VideoCaptureSource(CameraConfig(source=str(path), width=84, height=84)) as cam:
+        delivered = cam.read()
+    assert delivered is not None
+    rows, cols = np.nonzero(delivered.image.mean(axis=2) > 128)
+    marker_height, marker_width = rows.max() - rows.min() + 1, cols.max() - cols.min() + 1
+    assert abs(int(marker_width) - int(marker_height)) <= 1, (marker_width, marker_height)
+    assert marker_width == pytest.approx(42, abs=1) and marker_height == pytest.approx(42, abs=1)
+    assert (rows.min() + rows.max()) / 2 == pytest.approx(41.5, abs=1)
+    assert (cols.min() + cols.max()) / 2 == pytest.approx(41.5, abs=1)
+
+
+def run_camera(*options: str) -> subprocess.CompletedProcess[str]:
+    """``python -m stack.drivers.camera`` with ``options``, as a user runs it."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    args = [sys.executable, "-m", "stack.drivers.camera", *options]
+    return subprocess.run(args, cwd=root, env=env, capture_output=True, text=True, timeout=30.0)
+
+
+def test_cli_a_missing_device_is_one_line() -> None:
+    result = run_camera("--source", "97", "--open-timeout", "1")
+    assert result.returncode == 1, result.stderr
+    assert result.stderr.splitlines() == [
+        "error: cannot open camera source '97': check that /dev/video97 exists and no other program uses it"
+    ], result.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (("--width", "0"), "image size 0x84 px must be positive"),
+        (("--open-timeout", "0"), "open_timeout 0.0 s must be positive"),
+    ],
+)
+def test_cli_a_bad_option_value_is_a_usage_error(option: tuple[str, str], message: str) -> None:
+    result = run_camera(*option)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr, result.stderr
+    last = result.stderr.splitlines()[-1]
+    assert last.startswith("python -m stack.drivers.camera: error: ") and message in last, result.stderr
+
+
 @pytest.mark.parametrize(
     ("stop_signal", "sigint_ignored"),
     [(signal.SIGINT, False), (signal.SIGINT, True), (signal.SIGTERM, False)],

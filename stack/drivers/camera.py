@@ -2,14 +2,28 @@
 
 ``VideoCaptureSource`` reads a device (``"0"`` is ``/dev/video0``), a stream URL (``rtsp://…``,
 ``http://…``) or a video file, and returns RGB frames of the configured size stamped with the wall
-clock at capture, the image the simulator publishes. ``python -m stack.drivers.camera --help``
-publishes them on the bus under the simulator's image key.
+clock at capture, the image the simulator publishes: each frame is centre-cropped to the output's
+aspect ratio, then resized, so that a 640x480 camera gives the square view the policy was trained
+on, not a squeezed one. Only 8-bit colour or gray sources are taken; a 16-bit one (a depth or IR
+camera's Y16) is refused. ``python -m stack.drivers.camera --help`` publishes the frames on the bus
+under the simulator's image key.
+
+What it does not do, which a deployment must allow for:
+
+- Colour only. A policy trained on ``rgbd`` observations (the shipped one is) also needs a depth
+  frame of the same stamp on ``<namespace>/camera/depth``, which this driver does not publish: the
+  policy node waits for it and sends no command. Serve a policy trained without depth (``gray4``)
+  or add a depth source that publishes frames stamped as the colour ones.
+- Wall-clock stamps. The frames are not stamped by the arm, so no joint state has their stamp:
+  run the IK node with ``--latest-state`` (``python -m stack.bus.ik_node --latest-state``), or it
+  finds no state to answer each command from.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -45,7 +59,10 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.height < 1:
-            raise CameraError(f"image size {self.width}x{self.height} must be positive")
+            raise CameraError(
+                f"image size {self.width}x{self.height} px must be positive; give a width and height of "
+                "at least 1"
+            )
         if self.at_end not in ("loop", "stop"):
             raise CameraError(f"at_end {self.at_end!r} must be 'loop' or 'stop'")
         if not 0 < self.open_timeout < math.inf:
@@ -66,7 +83,7 @@ class Frame:
     """One delivered image."""
 
     image: NDArray[np.uint8]
-    """RGB pixels, shape (height, width, 3) uint8."""
+    """RGB pixels, shape (height, width, 3) uint8: the source's centre, cropped to this aspect ratio."""
     stamp: float
     """Wall-clock time of the capture [s]."""
     index: int
@@ -83,6 +100,10 @@ def _cv2() -> Any:
 
 class VideoCaptureSource:
     """Frames from OpenCV's ``VideoCapture``; use as a context manager or call ``open``/``close``.
+
+    Each frame is converted to RGB, centre-cropped to the aspect ratio of ``width`` x ``height``
+    (the sides of a 640x480 frame go for a square output) and resized to that size [px], so that
+    shapes keep their proportions. The source must deliver 8 bits per channel, colour or gray.
 
     ``clock`` gives the stamps (default ``time.time``), injectable so that tests can check them.
     """
@@ -156,7 +177,8 @@ class VideoCaptureSource:
         """The next frame, or None once a file has ended with ``at_end="stop"``.
 
         Raises:
-            CameraError: when the source is not open, or a device or stream stops delivering.
+            CameraError: when the source is not open, a device or stream stops delivering, or it
+                delivers frames that are not 8-bit colour or gray (a 16-bit depth or IR frame).
         """
         if self._capture is None:
             raise CameraError("the camera source is not open; call open() or use it in a with block")
@@ -184,15 +206,41 @@ class VideoCaptureSource:
         while (frame := self.read()) is not None:
             yield frame
 
-    def _convert(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    def _convert(self, image: NDArray[Any]) -> NDArray[np.uint8]:
         cv2 = _cv2()
-        if image.ndim == 2:
-            image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-        elif image.shape[2] == 4:
+        source = self.config.source
+        # A wider type would be wrapped modulo 256 on the way to uint8 (1000 becomes 232).
+        if image.dtype != np.uint8:
+            raise CameraError(
+                f"camera source {source!r} delivers {image.dtype} frames "
+                f"({image.dtype.itemsize * 8} bits per channel, as a depth or IR camera's Y16); the "
+                "driver takes 8-bit colour or gray only: use the camera's colour stream or an 8-bit "
+                "pixel format (MJPG, YUYV, GREY), with OpenCV's CONVERT_RGB on"
+            )
+        channels = 1 if image.ndim == 2 else image.shape[2] if image.ndim == 3 else 0
+        if channels not in (1, 3, 4):
+            raise CameraError(
+                f"camera source {source!r} delivers frames of shape {image.shape}, not gray, BGR or "
+                "BGRA; leave OpenCV's CONVERT_RGB on so that it decodes the camera's pixel format"
+            )
+        if channels == 1:
+            image = cv2.cvtColor(image.reshape(image.shape[:2]), cv2.COLOR_GRAY2RGB)
+        elif channels == 4:
             image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
         else:
             image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
         size = (self.config.width, self.config.height)
+        # Crop the centre to the output's aspect ratio: a stretched frame would not look like the
+        # simulator's images the policy was trained on.
+        height, width = image.shape[:2]
+        if width * size[1] > height * size[0]:
+            keep = max(1, round(height * size[0] / size[1]))
+            left = (width - keep) // 2
+            image = image[:, left : left + keep]
+        elif width * size[1] < height * size[0]:
+            keep = max(1, round(width * size[1] / size[0]))
+            top = (height - keep) // 2
+            image = image[top : top + keep]
         if image.shape[1::-1] != size:
             shrinking = image.shape[1] > size[0] or image.shape[0] > size[1]
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
@@ -224,15 +272,17 @@ def add_camera_arguments(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     """``python -m stack.drivers.camera``: publish a camera's frames on the simulator's image key."""
     # The bus is imported here: the capture source itself works without it.
-    from stack.bus.messages import IMAGE, CameraImage
-    from stack.bus.node import Node, add_run_arguments, configure_logging, stop_on_interrupt
-    from stack.bus.session import add_bus_arguments, bus_config_from_args
+    from stack.bus.node import add_run_arguments, configure_logging, stop_on_interrupt
+    from stack.bus.session import add_bus_arguments
 
     parser = argparse.ArgumentParser(
         prog="python -m stack.drivers.camera",
         description="Publish a real camera's frames (OpenCV VideoCapture: a device, a stream or a video "
-        "file), resized and stamped with the capture time, on the key the simulator's images use "
-        "(<namespace>/camera/image, sensor_msgs/msg/Image rgb8).",
+        "file; 8-bit colour or gray), centre-cropped to the output's aspect ratio, resized and stamped "
+        "with the wall-clock capture time, on the key the simulator's images use "
+        "(<namespace>/camera/image, sensor_msgs/msg/Image rgb8). Colour only: a policy trained on rgbd "
+        "observations (the shipped one) also needs depth frames of the same stamp, which this driver "
+        "does not publish. The stamps are not the arm's: run the IK node with --latest-state.",
     )
     add_camera_arguments(parser)
     parser.add_argument("--rate", type=float, default=20.0, help="frames per second to publish at most [Hz]")
@@ -243,15 +293,41 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.rate > 0:
         parser.error("--rate must be positive")
-    config = CameraConfig(
-        source=args.source,
-        width=args.width,
-        height=args.height,
-        at_end=args.at_end,
-        open_timeout=args.open_timeout,
-    )
+    try:
+        config = CameraConfig(
+            source=args.source,
+            width=args.width,
+            height=args.height,
+            at_end=args.at_end,
+            open_timeout=args.open_timeout,
+        )
+    except CameraError as error:  # a bad option value, as argparse's own
+        parser.error(str(error))
     configure_logging(args.log_level)
+    if args.log_level.upper() != "DEBUG":
+        # OpenCV's own warnings on a failed open repeat, less clearly, what the CameraError says.
+        import cv2.utils.logging
+
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
     stop_on_interrupt()
+    try:
+        _publish(config, args)
+    except CameraError as error:  # no such device, or it failed; the message says what to do
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _publish(config: CameraConfig, args: argparse.Namespace) -> None:
+    """Publish ``config``'s frames with ``main``'s options ``args`` until the source or duration ends.
+
+    Raises:
+        CameraError: when the source cannot be opened or fails.
+    """
+    from stack.bus.messages import IMAGE, CameraImage
+    from stack.bus.node import Node
+    from stack.bus.session import bus_config_from_args
+
     deadline = time.monotonic() + args.duration if args.duration is not None else float("inf")
     with VideoCaptureSource(config) as source, Node(args.name, bus_config_from_args(args)) as node:
         images = node.publisher(node.keys.camera_image, IMAGE)
@@ -268,7 +344,6 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             node.log.info("interrupted; leaving the bus")
         node.event("camera_stopped", frames=images.seq)
-    return 0
 
 
 if __name__ == "__main__":
