@@ -262,3 +262,20 @@ def test_report_names_the_update_format_of_each_run(tmp_path):
     summary = json.loads((tmp_path / "results" / "summary.json").read_text())
     formats = [run["update_dtype"] for run in summary["runs"]]
     assert formats == ["bfloat16", "float32", "float32", "bfloat16", "float32", "float32"]
+
+
+def test_one_lucky_seed_does_not_make_a_reward_better(tmp_path):
+    """The runs compared are the seeds': pooled episodes apart, seeds overlapping, is no verdict."""
+    hierarchical = [[], list(range(50)), list(range(50))]  # 50, 0 and 0 of 50
+    runs = [
+        RunResult("hierarchical", s, tmp_path, _rows(1.0), _evaluation(f)) for s, f in enumerate(hierarchical)
+    ]
+    runs += [RunResult("sparse", s, tmp_path, _rows(1.0), _evaluation(list(range(45)))) for s in range(3)]
+    settings = {"preset": "paper", "epochs": 5, "steps_per_epoch": 4000, "env_id": "env", "obs_mode": "rgbd"}
+    results = ExperimentResults(runs, TRIALS, 0, pick_best(runs, 50), None, 1, settings, "cmd")
+    text = write_report(results, tmp_path / "results").read_text()
+    assert "learns better" not in text and "learns as well" not in text
+    assert (
+        "The two rewards are not separated here: sparse 0.10 [0.06, 0.16] against `hierarchical` 0.33" in text
+    )
+    assert "over seeds (t) sparse 0.10 [0.10, 0.10] against 0.33 [0.00, 1.00]" in text

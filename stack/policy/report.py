@@ -574,17 +574,28 @@ def _findings(results: ExperimentResults, modes: Mapping[str, ModeSummary]) -> l
             f"sparse {rate:.2f} {_rate(sparse.pooled_wilson[1:])} against `{best_h.reward_mode}` "
             f"{best_h.pooled_wilson[0]:.2f} {_rate(best_h.pooled_wilson[1:])}"
         )
+        # "Better" needs the seeds to agree too: the pooled interval counts every test episode as
+        # independent, but the runs being compared are the seeds' (one lucky seed is not a reward).
+        t_s, t_h = sparse.rate_t, best_h.rate_t
+        seeds_apart = t_s is None or t_h is None or t_s[1] > t_h[2] or t_s[2] < t_h[1]
         if rate == 0.0 and best_h.pooled_wilson[0] == 0.0:
             lines.append("- Neither the hierarchical nor the sparse reward grasped in any test episode.")
-        elif sparse_low > high:
+        elif sparse_low > high and seeds_apart:
             lines.append(f"- The sparse reward learns better here: {both}.")
         elif low <= rate <= high:
             lines.append(
                 f"- The sparse reward learns as well here: its pooled rate {rate:.2f} lies within the "
                 f"{CONFIDENCE:.0%} interval of `{best_h.reward_mode}` ({_rate(best_h.pooled_wilson[1:])})."
             )
-        elif sparse_high < low:
+        elif sparse_high < low and seeds_apart:
             lines.append(f"- The hierarchical reward learns better here: {both}.")
+        elif sparse_low > high or sparse_high < low:
+            assert t_s is not None and t_h is not None  # seeds_apart is True without them
+            lines.append(
+                f"- The two rewards are not separated here: {both}, but over seeds (t) sparse "
+                f"{t_s[0]:.2f} {_rate(t_s[1:])} against {t_h[0]:.2f} {_rate(t_h[1:])}: the runs differ "
+                "more from seed to seed than their test episodes show."
+            )
         else:
             lines.append(
                 f"- The two rewards are not separated here: {both}; the {CONFIDENCE:.0%} intervals overlap."
