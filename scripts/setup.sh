@@ -21,10 +21,18 @@ fi
 # A .venv whose interpreter is gone, is not 3.11 or lacks pip (python3.11-venv missing when it was
 # made) is made again; its stamps go with it, so everything is installed again.
 venv_works() { .venv/bin/python -c 'import sys, pip; assert sys.version_info[:2] == (3, 11)' 2>/dev/null; }
-if ! venv_works; then
+make_venv() {
   rm -rf .venv
   python="$(command -v python3.11 || command -v python3 || true)"
-  if [ -z "$python" ] || ! "$python" -m venv .venv || ! venv_works; then
+  [ -n "$python" ] && "$python" -m venv .venv && venv_works
+}
+if ! venv_works && ! make_venv; then
+  if [ "$(id -u)" -eq 0 ]; then
+    echo "installing python3.11 and its venv module"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3.11 python3.11-venv >/dev/null
+  fi
+  if ! make_venv; then
     rm -rf .venv
     echo "needs Python 3.11 with its venv module; run: sudo apt-get install -y python3.11 python3.11-venv" >&2
     exit 1
