@@ -290,3 +290,17 @@ def test_bad_ppo_config_is_refused():
         PPOConfig(minibatch_size=0)
     with pytest.raises(InvalidConfig, match="precision"):
         PPOConfig(precision="float16")  # type: ignore[arg-type]
+
+
+def test_minibatch_updates_log_the_whole_batchs_losses_before_and_after():
+    _, ppo, batch = _setup(train_pi_iters=2, train_v_iters=3, minibatch_size=16, target_kl=1e9)
+    x = preprocess(batch.obs)
+    with torch.no_grad():
+        before = ppo.loss_pi(x, batch.act, batch.adv, batch.logp)[0].item(), ppo.loss_v(x, batch.ret).item()
+    stats = ppo.update(batch, torch.Generator().manual_seed(7))
+    with torch.no_grad():
+        after = ppo.loss_pi(x, batch.act, batch.adv, batch.logp)[0].item(), ppo.loss_v(x, batch.ret).item()
+    assert (stats.loss_pi, stats.loss_v) == pytest.approx(before, abs=1e-6)
+    assert stats.delta_loss_pi == pytest.approx(after[0] - before[0], abs=1e-6)
+    assert stats.delta_loss_v == pytest.approx(after[1] - before[1], abs=1e-6)
+    assert stats.delta_loss_pi < 0 and stats.delta_loss_v < 0  # both objectives improved

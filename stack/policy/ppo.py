@@ -241,6 +241,9 @@ class PPO:
         size = self.cfg.minibatch_size or n
         minibatches = self._minibatches(n, size, self.cfg.train_pi_iters, generator)
         limit = 1.5 * self.cfg.target_kl
+        # With minibatches the logged losses are the whole batch's, before and after, as full-batch
+        # steps log them: a minibatch's loss, or two minibatches' difference, says nothing of the update.
+        whole_before = self._whole_batch_losses(x, batch) if size < n else None
 
         pi_losses: list[float] = []
         kl = clipfrac = 0.0
@@ -275,6 +278,9 @@ class PPO:
             with torch.no_grad():
                 v_losses.append(self.loss_v(x, batch.ret).item())
 
+        if whole_before is not None:
+            after = self._whole_batch_losses(x, batch)
+            pi_losses, v_losses = [whole_before[0], after[0]], [whole_before[1], after[1]]
         return UpdateStats(
             loss_pi=pi_losses[0],
             loss_v=v_losses[0],
@@ -287,6 +293,11 @@ class PPO:
             v_steps=v_steps,
             stopped_early=stopped,
         )
+
+    @torch.no_grad()
+    def _whole_batch_losses(self, x: torch.Tensor, batch: Batch) -> tuple[float, float]:
+        """The policy and value losses on all of ``batch`` (preprocessed images ``x``)."""
+        return self.loss_pi(x, batch.act, batch.adv, batch.logp)[0].item(), self.loss_v(x, batch.ret).item()
 
     @staticmethod
     def _minibatches(
