@@ -458,3 +458,21 @@ def test_the_period_defaults_to_a_simulators_step() -> None:
     assert arm_config_from_args(parser.parse_args([]), Simulator()).period == 0.048
     assert arm_config_from_args(parser.parse_args([]), FakeArm()).period == ArmNodeConfig().period
     assert arm_config_from_args(parser.parse_args(["--period", "0.02"]), Simulator()).period == 0.02
+
+
+def test_realtime_a_command_answering_a_long_gone_state_is_dropped() -> None:
+    """A lagging node or a replayed recording answers states the arm has long left."""
+    config = ArmNodeConfig(period=0.02, watchdog=0.3)
+    with running_arm(config) as h:
+        old = h.states[0].stamp
+        assert wait_until(lambda: h.states[-1].stamp > old + config.watchdog + 0.1)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            h.command(GOAL, stamp=old)
+            time.sleep(0.02)
+        assert "resume" not in [e["event"] for e in h.events]
+        np.testing.assert_array_equal(h.driver.read_state().positions, HOME)
+        status = call(h.client.session, h.client.keys.srv_status)
+        assert status["commands"] == 0
+        stream(h, GOAL, 0.5)  # fresh ones are followed
+        np.testing.assert_allclose(h.states[-1].positions, GOAL, atol=1e-3)

@@ -20,7 +20,9 @@ ending the phase.
 Safety: the arm holds its position (the set-point becomes the measured position at the moment the
 hold began) when no command has arrived for ``watchdog`` seconds, while the emergency stop is
 engaged, after an invalid command (until a valid one), and after the episode ended (until a
-reset). Each change is published as a ``hold`` or ``resume`` event, and logged.
+reset). Each change is published as a ``hold`` or ``resume`` event, and logged. A command that
+answers a state more than ``watchdog`` seconds older than the current one (a lagging node, a replayed
+recording) is dropped as stale.
 """
 
 from __future__ import annotations
@@ -440,6 +442,13 @@ class ArmNode:
             self._stale(f"command from before the reset (stamp {command.stamp} s < {self._episode_stamp} s)")
         elif self.estop.engaged:
             self._stale("command while the emergency stop is engaged")
+        elif self._state is not None and self._state.stamp - command.stamp > self.config.watchdog:
+            # It answers a state the arm has long left (a lagging node, a replayed recording).
+            self._stale(
+                f"command answers the state of {command.stamp} s, "
+                f"{self._state.stamp - command.stamp:.2f} s before the current one (watchdog "
+                f"{self.config.watchdog} s)"
+            )
         else:
             return True
         return False
