@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stack.drivers.kuka_rsi import RsiConfig
-from stack.drivers.kuka_rsi.answer_loop import COUNTERS, STATE, Answerer, limit_correction
+from stack.drivers.kuka_rsi.answer_loop import COUNTERS, STATE, Answerer, Session, limit_correction
 from stack.drivers.kuka_rsi.protocol import build_rob, parse_sen
 from stack.robot.dh import JOINT_LIMITS
 
@@ -24,11 +24,13 @@ class Controller:
         self.start = start
         self.ipoc = 1000
         self.now = 10**18
+        self.delay = 0
+        """The controller's late count ``Delay D`` in the packets."""
         self.answers: list[np.ndarray] = []
 
     def packet(self, ipoc: int | None = None) -> bytes:
         aspos = self.start + (self.answers[-1] if self.answers else 0.0)
-        return build_rob(self.ipoc if ipoc is None else ipoc, aspos, aspos)
+        return build_rob(self.ipoc if ipoc is None else ipoc, aspos, aspos, delay=self.delay)
 
     def cycle(self, *extra: bytes, send: bool = True, age_ns: int = 0) -> np.ndarray | None:
         """One cycle: the packet (unless ``send`` is False), then ``extra`` datagrams; the answer's AK."""
@@ -81,8 +83,12 @@ def test_steps_are_limited_and_reach_the_target(rig: Controller) -> None:
     steps = np.abs(np.diff(np.array(corrections), axis=0))
     assert steps.max() <= 0.1 + 1e-12
     np.testing.assert_allclose(START + corrections[-1], target, atol=1e-9)
-    # Each axis moved at the full step until it arrived: 30 cycles for the 3 deg of A6.
+    # A6, the largest move, went at the full step: 30 cycles for its 3 deg; the others kept pace with
+    # it, so that every axis arrived in the same cycle along a straight line in joint space (to within
+    # a few grid steps: each cycle aims afresh from where the previous one's rounding left it).
     assert np.count_nonzero(steps[:, 5] > 0.1 - 1e-9) == 30
+    line = (target - START) * np.minimum(np.arange(41) / 30, 1.0)[:, None]
+    np.testing.assert_allclose(np.array(corrections), line, rtol=0, atol=1e-3)
 
 
 def test_never_leads_outside_the_joint_ranges(rig: Controller) -> None:
@@ -270,18 +276,42 @@ def test_limit_correction_property(
     step = round(step, 4) or 1e-4
     reference, correction = np.round(reference, 4), np.round(correction, 4)
     new = limit_correction(correction, setpoint, reference, LOWER, UPPER, step)
-    assert np.abs(new - correction).max() <= step + 1e-9
+    moved = new - correction
+    # No axis moves more than the step, rounding included, and the result is on the packets' grid.
+    assert np.abs(moved).max() <= step + 1e-9
+    np.testing.assert_allclose(new, np.round(new, 4), rtol=0, atol=1e-9)
     target = np.clip(setpoint, LOWER, UPPER) - reference
-    # Never overshoots the target, and moves all the way when it is within a step.
+    # Never overshoots the target.
     assert np.all(np.abs(new - target) <= np.abs(correction - target) + 1e-9)
-    close = np.abs(target - correction) <= step
-    # ... to the packets' grid point nearest the target, or the next one inside the range.
-    assert np.all(np.abs(new[close] - target[close]) <= 1e-4 + 1e-9)
-    # A correction inside the range stays inside it, rounding included.
+    # One factor for all axes: the move keeps its direction, to within the grid (the range, rounded
+    # inward onto the grid, may shift the target by one grid step too).
+    want = target - correction
+    largest = np.abs(want).max()
+    scale = min(1.0, step / largest) if largest > 0 else 0.0
+    assert np.all(np.abs(moved - want * scale) <= 3e-4 + 1e-9)
+    # A correction inside the range stays inside it, rounding included ...
     inside = (reference + correction <= UPPER) & (reference + correction >= LOWER)
     assert np.all((reference + new <= UPPER + 1e-9)[inside]) and np.all(
         (reference + new >= LOWER - 1e-9)[inside]
     )
+    # ... and, when the whole move is within a step, gets to the target: the grid point next to it
+    # on the near side, or the next one inside the range.
+    if inside.all() and largest <= step:
+        assert np.all(np.abs(new - target) <= 1e-4 + 1e-9)
+
+
+def test_a_step_limited_on_one_axis_keeps_the_direction_of_the_move() -> None:
+    """Clamped axis by axis, the move would turn in joint space, and the TCP would leave its straight path."""
+    correction = np.array([0.5, -0.2, 1.0, 0.0, 0.3, -0.7])
+    want = np.array([2.0, -0.35, 0.05, 1.3, -0.0123, 0.0])
+    new = limit_correction(correction, START + correction + want, START, LOWER, UPPER, 0.1)
+    moved = new - correction
+    # A1, the largest, moves the full step; the others a twentieth of their way, as A1 does.
+    assert moved[0] == pytest.approx(0.1, abs=1e-9)
+    np.testing.assert_allclose(moved, want / 20, rtol=0, atol=1e-4 + 1e-9)
+    assert np.abs(moved).max() <= 0.1 + 1e-9
+    # The ratios between the axes are the wanted ones, to within the grid.
+    np.testing.assert_allclose(moved[1:] / moved[0], want[1:] / want[0], rtol=0, atol=2e-3)
 
 
 def test_a_range_limit_off_the_packets_grid_is_never_passed_by_rounding() -> None:
@@ -318,3 +348,59 @@ def test_a_new_rsi_session_starts_the_correction_again_from_zero(start: str) -> 
     rig.answerer.set_control(2, True, START + 5.0)
     second = rig.cycle(build_rob(rig.ipoc, here, here, delay=late), send=False)
     assert second is not None and 0 < second.max() <= 0.1 + 1e-9
+
+
+def moved_and_left(late: int = 3) -> tuple[Controller, Session]:
+    """A loop that moved the arm in a session with ``late`` late answers, and its last ``Session``."""
+    rig = Controller(Answerer(RsiConfig(max_step_deg=0.1, miss_limit=5)))
+    rig.delay = late
+    rig.cycle()
+    rig.answerer.set_control(1, True, START + 5.0)
+    for _ in range(20):
+        rig.answered()
+    latest = rig.answerer.latest
+    assert latest is not None and rig.answers[-1].max() > 1.0
+    return rig, Session(latest, rig.answerer.reference.copy(), rig.answerer.correction.copy())
+
+
+@pytest.mark.parametrize("gap", [3, 30])
+def test_a_loop_seeded_with_the_session_the_controller_still_runs_holds_its_correction(gap: int) -> None:
+    """Connected again within one RSI session: a zero correction would jump the arm back to its start."""
+    old, session = moved_and_left()
+    held = old.answers[-1].copy()
+    rig = Controller(Answerer(RsiConfig(max_step_deg=0.1, miss_limit=5), session=session))
+    rig.answers = [held]
+    # The controller went on, counting each of the gap's cycles without an answer as late.
+    rig.ipoc = old.ipoc + 4 * (gap - 1)
+    rig.delay = old.delay + gap - 1
+    np.testing.assert_array_equal(rig.answered(), held)
+    np.testing.assert_array_equal(rig.answerer.reference, START)
+    # The gap counts as missed cycles, and trips when it reaches the miss limit.
+    counts = rig.counters()
+    assert counts["missed"] == gap - 1 and rig.answerer.tripped == (gap - 1 >= 5)
+    np.testing.assert_array_equal(rig.answered(), held)
+    # Activated at the position held, it stays there, then moves on a step at a time.
+    rig.answerer.set_control(1, True, START + held)
+    np.testing.assert_array_equal(rig.answered(), held)
+    rig.answerer.set_control(2, True, START + 5.0)
+    step = rig.answered() - held
+    assert 0 < step.max() <= 0.1 + 1e-9
+
+
+@pytest.mark.parametrize("start", ["ipoc_back", "late_count_falls", "late_count_did_not_rise"])
+def test_a_seeded_loop_in_a_new_rsi_session_starts_from_zero(start: str) -> None:
+    """The seed's correction is relative to the old session's start: sent to a new one, it would jump."""
+    old, session = moved_and_left(late=3)
+    here = START + old.answers[-1]
+    rig = Controller(Answerer(RsiConfig(max_step_deg=0.1, miss_limit=5), session=session), start=here)
+    if start == "ipoc_back":
+        rig.ipoc, rig.delay = 500, 3
+    elif start == "late_count_falls":
+        rig.ipoc, rig.delay = old.ipoc + 40, 0
+    else:
+        # A KRC's IPOC is a clock, so a new session's goes on forward; its late count starts
+        # again, but need not fall below the old one's: it did not rise with the gap.
+        rig.ipoc, rig.delay = old.ipoc + 40_000, 3
+    np.testing.assert_array_equal(rig.answered(), np.zeros(6))
+    np.testing.assert_array_equal(rig.answerer.reference, here)
+    assert rig.answerer.tripped and rig.counters()["trips"] == 1

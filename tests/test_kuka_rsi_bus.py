@@ -120,3 +120,17 @@ def test_the_rsi_arm_node_says_what_is_wrong_without_a_traceback(
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == status, done.stderr
     assert message in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_rsi_arm_node_refuses_to_start_with_an_axis_outside_its_range(tmp_path: Path) -> None:
+    udp = free_udp_port()
+    start = np.zeros(6)
+    start[0] = 175.0  # beyond A1's 170 deg
+    with emulator(udp, tmp_path, cycles=2_000, start=start, max_late=50) as run:
+        command = [sys.executable, "-m", "stack.drivers.kuka_rsi", "--rsi", f"127.0.0.1:{udp}", "--no-camera"]
+        command += ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--connect-timeout", "20"]
+        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
+        run.finish()
+    assert done.returncode == 1, done.stderr
+    assert "A1 at 175.0000 deg is outside its range" in done.stderr and "Traceback" not in done.stderr
+    assert np.allclose(run.records["aipos"][:, 0], 175.0)  # nothing moved

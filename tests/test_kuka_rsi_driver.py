@@ -272,3 +272,100 @@ def test_disconnects_and_connects_again_after_the_answering_process_died(tmp_pat
         with driver:
             wait_until(lambda: driver.diagnostics()["answered"] > 10)
         run.process.kill()
+
+
+def test_activate_refuses_an_axis_outside_its_range_and_nothing_moves(tmp_path: Path) -> None:
+    """Following from there would drive the axis to its range limit with no command sent."""
+    port = free_udp_port()
+    start = np.array([175.0, -30.0, 100.0, 0.0, -172.5, 0.0])
+    with emulator(port, tmp_path, cycles=400, start=start, max_late=10_000) as run:
+        with driver_for(port) as driver:
+            with pytest.raises(LifecycleError, match="teach pendant") as refused:
+                driver.activate()
+            message = str(refused.value)
+            assert "A1 at 175.0000 deg is outside its range -170.0000..170.0000 deg" in message
+            assert "A5 at -172.5000 deg is outside its range -170.0000..170.0000 deg" in message
+            assert "A2" not in message and "A3" not in message
+            assert driver.state is LifecycleState.CONFIGURED
+            time.sleep(0.3)
+            np.testing.assert_array_equal(driver.snapshot().correction, np.zeros(6))
+            np.testing.assert_allclose(np.rad2deg(driver.read_state().positions), start, atol=1e-9)
+        run.finish()
+    np.testing.assert_array_equal(run.records["answer_correction"], 0.0)
+    np.testing.assert_allclose(run.records["aspos"], np.broadcast_to(start, run.records["aspos"].shape))
+
+
+def kill_the_answering_process() -> None:
+    (loop,) = [p for p in multiprocessing.active_children() if p.name == "kuka-rsi-answer"]
+    loop.kill()
+    loop.join(5.0)
+
+
+def test_connecting_again_in_the_same_rsi_session_holds_the_arm(tmp_path: Path) -> None:
+    """The controller still runs RSI: a zero correction would jump the arm back to where RSI started."""
+    port = free_udp_port()
+    with emulator(port, tmp_path, cycles=2500, max_late=10_000) as run:
+        driver = driver_for(port, miss_limit=20)
+        try:
+            driver.connect()
+            driver.activate()
+            moved = START + np.array([5.0, 0.0, -3.0, 0.0, 1.0, 0.0])
+            driver.send(command(moved))
+            wait_until(lambda: np.allclose(np.rad2deg(driver.read_state().positions), moved, atol=1e-6))
+            # The answering process dies; the driver's own message says to disconnect and connect.
+            kill_the_answering_process()
+            with pytest.raises(RsiError, match="disconnect and connect again"):
+                driver.read_state()
+            driver.disconnect()
+            driver.connect()
+            time.sleep(0.2)
+            np.testing.assert_allclose(np.rad2deg(driver.read_state().positions), moved, atol=1e-6)
+            snapshot = driver.snapshot()
+            np.testing.assert_allclose(snapshot.reference, START, atol=1e-9)
+            np.testing.assert_allclose(snapshot.commanded, moved, atol=1e-6)
+            assert driver.snapshot().counters.missed > 0  # the gap counts as missed cycles
+            # Activated again, it holds there, then follows from there.
+            driver.activate()
+            time.sleep(0.1)
+            np.testing.assert_allclose(np.rad2deg(driver.read_state().positions), moved, atol=1e-6)
+            further = moved + np.array([0.0, 2.0, 0.0, 0.0, 0.0, -1.0])
+            driver.send(command(further))
+            wait_until(lambda: np.allclose(np.rad2deg(driver.read_state().positions), further, atol=1e-6))
+            # Disconnected in order this time, then connected again.
+            driver.disconnect()
+            driver.connect()
+            time.sleep(0.2)
+            np.testing.assert_allclose(np.rad2deg(driver.read_state().positions), further, atol=1e-6)
+            np.testing.assert_allclose(driver.snapshot().commanded, further, atol=1e-6)
+        finally:
+            driver.disconnect()
+        run.finish()
+    # The controller's set-point never jumped: every answer and every cycle within the step.
+    assert_within_limits(run)
+    aspos = run.records["aspos"]
+    assert np.abs(np.diff(aspos, axis=0)).max() <= MAX_STEP + 1e-9
+    np.testing.assert_allclose(aspos[-1], further, atol=1e-6)
+
+
+def test_connecting_to_a_new_rsi_session_starts_from_zero(tmp_path: Path) -> None:
+    """RSI started anew, its IPOC forward as a KRC's clock runs: the old correction would jump the arm."""
+    port = free_udp_port()
+    driver = driver_for(port)
+    with emulator(port, tmp_path, cycles=2000, max_late=10_000) as old:
+        driver.connect()
+        driver.activate()
+        moved = START + np.array([2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        driver.send(command(moved))
+        wait_until(lambda: np.allclose(np.rad2deg(driver.read_state().positions), moved, atol=1e-6))
+        driver.disconnect()
+        old.process.kill()
+    # The new session starts where the old one left the arm, with its IPOC far on.
+    with emulator(port, tmp_path, cycles=200, start=moved, max_late=10_000, ipoc_start=10**7) as run:
+        with driver:
+            time.sleep(0.2)
+            snapshot = driver.snapshot()
+            np.testing.assert_array_equal(snapshot.correction, np.zeros(6))
+            np.testing.assert_allclose(snapshot.reference, moved, atol=1e-9)
+        run.finish()
+    np.testing.assert_array_equal(run.records["answer_correction"], 0.0)
+    np.testing.assert_allclose(run.records["aspos"], np.broadcast_to(moved, run.records["aspos"].shape))

@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from stack import cli
+from stack.drivers.interface import DriverError
 from stack.drivers.kuka_rsi.config import RsiConfig, parse_address
 from stack.drivers.kuka_rsi.driver import RsiDriver
 from stack.drivers.kuka_rsi.exceptions import RsiError
@@ -94,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(error))
     try:
         serve_arm(RsiDriver(config=config), args)
-    except RsiError as error:  # no controller, or the link failed; the message says what to do
+    # No controller, a failed link, an axis outside its range: the message says what to do.
+    except DriverError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
     return 0

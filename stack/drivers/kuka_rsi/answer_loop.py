@@ -15,7 +15,8 @@ one it answers from the set-point it already has and publishes its state on the 
 Each answer is computed from the newest packet and the latest set-point, never from stale input:
 a packet that waited more than a cycle, or that a newer packet has overtaken, is not answered (the
 controller has given up on it). The correction moves toward the set-point by at most
-``max_step_deg`` per answer and never leads outside the joint ranges; after a cycle the controller
+``max_step_deg`` per answer on any axis, all axes slowed by one factor so that the move keeps its
+direction, and never leads outside the joint ranges; after a cycle the controller
 missed, the next answer repeats the last correction, so that the correction the controller applies
 also changes by at most ``max_step_deg`` per cycle. After ``miss_limit``
 consecutive cycles without an answer the loop *trips*: it stops following the set-point and holds
@@ -25,6 +26,13 @@ A new RSI session on the controller (its late count ``Delay D`` falls, or ``IPOC
 than packets are ever reordered) starts the correction again from zero at the controller's new
 position, and trips the loop too: the old correction, relative to the old session's start, would
 jump the arm.
+
+A new loop can go on answering the session an earlier one answered (the driver connecting again
+while the controller still runs RSI): seeded with that loop's last ``Session``, it keeps its
+reference and correction, so that the arm holds where it is, unless the same checks find a new
+session. A controller that still runs the old session has counted every cycle since without an
+answer as late, so a late count that rose by less is a new session too. The gap itself counts as
+missed cycles, as any silence does.
 """
 
 from __future__ import annotations
@@ -57,9 +65,9 @@ LOG = logging.getLogger("stack.drivers.kuka_rsi")
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 """Linux socket option that stamps each datagram with its arrival time in the kernel."""
 _RESOLUTION = 10.0**-DECIMALS
+"""The smallest correction step the packets carry [deg]."""
 _REORDER_CYCLES = 100
 """Packets arrive at most this many cycles out of order; an IPOC further back is a new session."""
-"""The smallest correction step the packets carry [deg]."""
 
 COUNTERS: tuple[str, ...] = (
     "received",
@@ -166,6 +174,31 @@ class LoopSnapshot:
         return self.reference + self.correction
 
 
+@dataclass(frozen=True)
+class Session:
+    """What a new loop needs to go on answering the RSI session an earlier loop answered."""
+
+    packet: RobPacket
+    """The last packet the earlier loop answered; its ``delay`` is the controller's late count then."""
+    reference: NDArray[np.float64]
+    """What the controller's corrections are relative to, shape (6,) [deg]."""
+    correction: NDArray[np.float64]
+    """The correction the earlier loop last sent, which the controller holds, shape (6,) [deg]."""
+
+
+def correction_range(
+    reference: NDArray[np.float64], lower: NDArray[np.float64], upper: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The joint ranges in correction terms, ``(low, high)``, rounded inward onto the packets' grid.
+
+    All arrays shape (6,) [deg]: a correction ``c`` on the grid keeps ``reference + c`` inside
+    ``[lower, upper]`` exactly when ``low <= c <= high``, so that rounding cannot carry it past a limit.
+    """
+    low = np.ceil((lower - reference) / _RESOLUTION - 1e-6) * _RESOLUTION
+    high = np.floor((upper - reference) / _RESOLUTION + 1e-6) * _RESOLUTION
+    return low, high
+
+
 def limit_correction(
     correction: NDArray[np.float64],
     setpoint: NDArray[np.float64],
@@ -176,17 +209,23 @@ def limit_correction(
 ) -> NDArray[np.float64]:
     """The next correction: one bounded step from ``correction`` toward ``setpoint``.
 
-    All arrays shape (6,) [deg]. The target ``clip(setpoint, lower, upper) - reference`` is approached
-    by at most ``max_step`` per axis (a multiple of the packet resolution, so that rounding to it
-    cannot exceed the step), and the result is rounded to the resolution the packets carry.
+    All arrays shape (6,) [deg]; ``correction`` is on the packets' grid (it is the last answer).
+    The target is ``setpoint - reference`` clipped into the ranges (see ``correction_range``). The
+    whole step toward it is scaled by one factor, so that no axis moves more than ``max_step``:
+    scaling each axis on its own would turn the joint-space direction the IK planned, and the TCP
+    would leave its straight path. Each axis's step is then rounded to the nearest point of the
+    grid (``10**-DECIMALS`` deg) within ``max_step``: the direction is kept to within half a grid
+    step per axis, and the range limits and the target, grid points or between two, are not passed.
     """
-    # The range in correction terms, rounded inward onto the packets' grid, so that rounding the
-    # result cannot carry it past a limit.
-    low = np.ceil((lower - reference) / _RESOLUTION - 1e-6) * _RESOLUTION
-    high = np.floor((upper - reference) / _RESOLUTION + 1e-6) * _RESOLUTION
-    target = np.minimum(np.maximum(setpoint - reference, low), high)
-    step = np.minimum(np.maximum(target - correction, -max_step), max_step)
-    return np.round(correction + step, DECIMALS)
+    low, high = correction_range(reference, lower, upper)
+    want = np.minimum(np.maximum(setpoint - reference, low), high) - correction
+    largest = float(np.abs(want).max())
+    step = want * min(1.0, max_step / largest) if largest > 0 else np.zeros_like(want)
+    # Rounding to the nearest grid point cannot pass max_step when it is a whole number of grid
+    # steps (as the answerer's is); for any other, the bound keeps every axis within it.
+    bound = math.floor(max_step / _RESOLUTION + 1e-6)
+    units = np.clip(np.round(step / _RESOLUTION), -bound, bound)
+    return np.round(correction + units * _RESOLUTION, DECIMALS)
 
 
 class _Throttle:
@@ -212,10 +251,16 @@ class Answerer:
     """The loop's logic without sockets or processes: datagrams in, at most one answer out per batch.
 
     ``latency_ring``: shape (n,) [s], receives each answer's latency (packet arrival to answer sent);
-    slot ``k % n`` holds the k-th.
+    slot ``k % n`` holds the k-th. ``session``: the session an earlier loop answered, to go on with
+    when the controller still runs it (see the module docstring).
     """
 
-    def __init__(self, config: RsiConfig, latency_ring: NDArray[np.float64] | None = None) -> None:
+    def __init__(
+        self,
+        config: RsiConfig,
+        latency_ring: NDArray[np.float64] | None = None,
+        session: Session | None = None,
+    ) -> None:
         self.config = config
         self.cycle_ns = int(config.cycle_time * 1e9)
         self.lower = np.rad2deg(np.asarray(config.joint_lower, dtype=float))
@@ -238,6 +283,14 @@ class Answerer:
         self.setpoint = np.zeros(6)
         self.generation = 0
         self.throttle = _Throttle()
+        self.resumed: RobPacket | None = None
+        """The earlier loop's last packet, until this loop answers one or finds a new session."""
+        if session is not None:
+            self.resumed = session.packet
+            self.last_seen = session.packet.ipoc
+            self.controller_delay = session.packet.delay
+            self.reference = session.reference.copy()
+            self.correction = session.correction.copy()
 
     @property
     def following(self) -> bool:
@@ -274,12 +327,32 @@ class Answerer:
             why,
         )
         self.latest = None
+        self.resumed = None
         self.last_seen = None
         self.controller_delay = 0
         self.consecutive_missed = 0
         if not self.tripped:
             self.tripped = True
             self.counts[_TRIPS] += 1
+
+    def _not_resumed(self, packet: RobPacket) -> str | None:
+        """Why ``packet``, newer than the earlier loop's last one, is from a new session; None if it is not.
+
+        A controller that went on with the earlier loop's session counted every cycle since without
+        an answer as late. A new session counts from zero, and its ``IPOC`` need not go back (on a
+        KRC it is a clock): the old correction, sent to it, would jump the arm by that correction.
+        """
+        previous = self.resumed
+        if previous is None:
+            return None
+        unanswered = ipoc_delta(packet.ipoc, previous.ipoc) // self.config.ipoc_step - 1
+        # One answer more may have gone out after the earlier loop last published its state.
+        if packet.delay >= previous.delay + unanswered - 1:
+            return None
+        return (
+            f"the controller's late count is {packet.delay} at IPOC {packet.ipoc}, {unanswered} cycles "
+            f"without an answer after it counted {previous.delay} at IPOC {previous.ipoc}"
+        )
 
     def handle(self, datagrams: Sequence[tuple[bytes, int, Any]], now_ns: int) -> tuple[bytes, Any] | None:
         """Account for datagrams ``(data, arrival_ns, sender)``, in arrival order, read at ``now_ns``.
@@ -304,6 +377,9 @@ class Answerer:
             elif order > 0 and packet.delay < self.controller_delay:
                 fell = f"{self.controller_delay} to {packet.delay}"
                 self._new_session(f"the controller's late count fell from {fell}")
+                newest = None
+            elif order > 0 and (why := self._not_resumed(packet)) is not None:
+                self._new_session(why)
                 newest = None
             if order == 0:
                 counts[_DUPLICATE] += 1
@@ -336,7 +412,8 @@ class Answerer:
         return self._answer(packet, arrival_ns), sender
 
     def _answer(self, packet: RobPacket, arrival_ns: int) -> bytes:
-        previous = self.latest
+        # A resumed session goes on from the earlier loop's last packet: the gap counts as missed.
+        previous = self.latest if self.latest is not None else self.resumed
         missed = 0
         if previous is None:
             self.reference = packet.aspos.copy()
@@ -369,6 +446,7 @@ class Answerer:
                 self.correction, self.setpoint, self.reference, self.lower, self.upper, self.max_step
             )
         self.latest = packet
+        self.resumed = None
         self.last_arrival_ns = arrival_ns
         self.consecutive_missed = 0
         self.counts[_ANSWERED] += 1
@@ -451,8 +529,12 @@ def serve(
     config: RsiConfig,
     stop: multiprocessing.connection.Connection,
     log_level: int,
+    session: Session | None = None,
 ) -> None:
-    """Answer ``<Rob>`` packets on ``sock`` until ``stop`` is readable or the parent process ends."""
+    """Answer ``<Rob>`` packets on ``sock`` until ``stop`` is readable or the parent process ends.
+
+    ``session``: the session an earlier loop answered, to go on with if the controller still runs it.
+    """
     logging.basicConfig(
         level=log_level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
@@ -470,7 +552,7 @@ def serve(
     sock.setblocking(False)
     control = np.frombuffer(shared.control, dtype=CONTROL, count=1)
     state = np.frombuffer(shared.state, dtype=STATE, count=1)
-    answerer = Answerer(config, np.frombuffer(shared.latencies, dtype=np.float64))
+    answerer = Answerer(config, np.frombuffer(shared.latencies, dtype=np.float64), session)
     waitables: list[Any] = [sock, stop]
     parent = mp.parent_process()
     if parent is not None:
@@ -497,6 +579,11 @@ def serve(
         if shared.state_lock.acquire(block=False):
             answerer.publish(state)
             shared.state_lock.release()
+    # The last state in full, for a later loop to go on from (``AnswerLoop.last_session``); a
+    # parent that died holding the lock must not keep this process waiting.
+    if shared.state_lock.acquire(timeout=0.1):
+        answerer.publish(state)
+        shared.state_lock.release()
     sock.close()
 
 
@@ -517,10 +604,15 @@ def _main_module_hidden() -> Iterator[None]:
 
 
 class AnswerLoop:
-    """The driver's handle on the answering process."""
+    """The driver's handle on the answering process.
 
-    def __init__(self, config: RsiConfig) -> None:
+    ``session``: the session an earlier loop answered (its ``last_session``), to go on with if the
+    controller still runs it; None starts from zero at the first packet.
+    """
+
+    def __init__(self, config: RsiConfig, session: Session | None = None) -> None:
         self.config = config
+        self._seed = session
         self._context = mp.get_context("spawn")
         self._shared = SharedBlocks(
             control=self._context.RawArray("b", CONTROL.itemsize),
@@ -556,7 +648,7 @@ class AnswerLoop:
         receive_end, self._stop = self._context.Pipe(duplex=False)
         self._process = self._context.Process(
             target=serve,
-            args=(sock, self._shared, self.config, receive_end, LOG.getEffectiveLevel()),
+            args=(sock, self._shared, self.config, receive_end, LOG.getEffectiveLevel(), self._seed),
             name="kuka-rsi-answer",
             daemon=True,
         )
@@ -585,6 +677,28 @@ class AnswerLoop:
             self._process.terminate()
             self._process.join(timeout)
         self._process = None
+
+    def last_session(self) -> Session | None:
+        """The session this loop answered, for a later loop to go on with; None before any packet.
+
+        Meant for after ``stop``: a loop that was killed may have died holding the state lock, so the
+        state is read without it then.
+        """
+        locked = self._shared.state_lock.acquire(timeout=0.1)
+        try:
+            record = self._state[0].copy()
+        finally:
+            if locked:
+                self._shared.state_lock.release()
+        if not record["has_packet"]:
+            return None
+        packet = RobPacket(
+            ipoc=int(record["ipoc"]),
+            aipos=record["aipos"].copy(),
+            aspos=record["aspos"].copy(),
+            delay=int(record["controller_delay"]),
+        )
+        return Session(packet, record["reference"].copy(), record["correction"].copy())
 
     def snapshot(self) -> LoopSnapshot:
         """A consistent copy of the loop's state."""

@@ -9,9 +9,11 @@ controller's cycle never wait for each other.
 Lifecycle on RSI:
 
 - ``connect``: listen, start the answering process, wait for the first ``<Rob>`` packet; the
-  answers then carry zero correction, so the arm holds where RSI started (configured).
+  answers then carry zero correction in a new RSI session, or the correction the controller holds
+  in the one the driver answered before, so the arm holds where it is (configured).
 - ``activate``: the answers move toward the set-point, by at most ``max_step_deg`` per cycle and
-  inside the joint ranges; the set-point starts at the position held (active).
+  inside the joint ranges; the set-point starts at the position held (active). Refused while an
+  axis is held outside its range: following would drive it to the limit with no command.
 - ``deactivate``, or ``miss_limit`` consecutive cycles without an answer: the answers keep the
   last correction, so the arm holds (inactive); ``activate`` resumes once packets flow again.
 - ``disconnect``: stop answering; the controller then counts late answers and ends RSI itself.
@@ -29,9 +31,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stack.drivers.interface import ArmDriver, JointCommand, JointState, LifecycleError, LifecycleState
-from stack.drivers.kuka_rsi.answer_loop import AnswerLoop, LoopSnapshot
+from stack.drivers.kuka_rsi.answer_loop import AnswerLoop, LoopSnapshot, Session, correction_range
 from stack.drivers.kuka_rsi.config import RsiConfig
 from stack.drivers.kuka_rsi.exceptions import RsiError
+from stack.drivers.kuka_rsi.protocol import AXES, DECIMALS
 
 
 @dataclass
@@ -41,6 +44,8 @@ class RsiDriver(ArmDriver):
     config: RsiConfig = field(default_factory=RsiConfig)
     """Where to listen, the controller's cycle, the limits."""
     _loop: AnswerLoop | None = field(default=None, init=False, repr=False)
+    _session: Session | None = field(default=None, init=False, repr=False)
+    """The RSI session the last loop answered: the controller's correction is relative to its reference."""
     _gripper: float = field(default=1.0, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -53,7 +58,9 @@ class RsiDriver(ArmDriver):
         return None if self._loop is None else self._loop.address
 
     def _connect(self) -> None:
-        loop = AnswerLoop(self.config)
+        # Seeded with the last loop's session: zero correction, sent to a controller that still runs
+        # it, would jump the arm back to where that session started.
+        loop = AnswerLoop(self.config, self._session)
         host, port = loop.start()
         deadline = time.monotonic() + self.config.connect_timeout
         while not loop.snapshot().has_packet:
@@ -73,6 +80,7 @@ class RsiDriver(ArmDriver):
     def _disconnect(self) -> None:
         if self._loop is not None:
             self._loop.stop()
+            self._session = self._loop.last_session() or self._session
             self._loop = None
 
     def _connected_loop(self) -> AnswerLoop:
@@ -125,7 +133,32 @@ class RsiDriver(ArmDriver):
                 f"no <Rob> packet for {silent:.2f} s, so the RSI link is down; restart the RSI program "
                 "on the controller, then disconnect and connect the driver"
             )
+        self._check_inside_ranges(snapshot)
         self._connected_loop().set_follow(True, snapshot.commanded)
+
+    def _check_inside_ranges(self, snapshot: LoopSnapshot) -> None:
+        """Refuse to follow from a held position outside the joint ranges.
+
+        The answers never lead outside the ranges, so following would drive such an axis to its
+        limit at once, with no command sent.
+        """
+        low, high = correction_range(snapshot.reference, np.rad2deg(self.lower), np.rad2deg(self.upper))
+        # Both sides lie on the packets' grid, up to floating-point error: half a grid step apart
+        # tells an axis at its limit, where the answers leave it, from one beyond.
+        half = 0.5 * 10.0**-DECIMALS
+        outside = [
+            f"{AXES[axis]} at {snapshot.commanded[axis]:.4f} deg is outside its range "
+            f"{np.rad2deg(self.lower[axis]):.4f}..{np.rad2deg(self.upper[axis]):.4f} deg"
+            for axis in range(6)
+            if not low[axis] - half <= snapshot.correction[axis] <= high[axis] + half
+        ]
+        if outside:
+            it, its = ("it", "its range") if len(outside) == 1 else ("them", "their ranges")
+            raise LifecycleError(
+                f"cannot activate: {'; '.join(outside)}, and following would drive {it} to the limit "
+                f"with no command sent; jog {it} inside {its} on the teach pendant first (with the RSI "
+                "program stopped), then start RSI again and activate"
+            )
 
     def _on_deactivate(self) -> None:
         if self._loop is not None:
