@@ -21,6 +21,7 @@ from bus_helpers import (
     wait_for_subscriber,
     wait_until,
 )
+from numpy.typing import NDArray
 
 from stack.bus.arm_node import (
     ArmNode,
@@ -34,7 +35,7 @@ from stack.bus.arm_node import (
 from stack.bus.exceptions import BusError, Problem, ServiceError
 from stack.bus.messages import ESTOP, EVENT, IMAGE, JOINT_COMMAND, JOINT_STATE, TARGET, StampedJointCommand
 from stack.bus.node import Node, call
-from stack.drivers.interface import ArmDriver, JointCommand, JointState
+from stack.drivers.interface import ArmDriver, DriverError, JointCommand, JointState
 
 
 @dataclass
@@ -476,3 +477,37 @@ def test_realtime_a_command_answering_a_long_gone_state_is_dropped() -> None:
         assert status["commands"] == 0
         stream(h, GOAL, 0.5)  # fresh ones are followed
         np.testing.assert_allclose(h.states[-1].positions, GOAL, atol=1e-3)
+
+
+@dataclass
+class LeadingArm(FakeArm):
+    """A FakeArm whose set-point leads the measured position, as RSI's correction does."""
+
+    lead: NDArray[np.float64] | None = None
+
+    holds: int = 0
+
+    def hold(self) -> NDArray[np.float64] | None:
+        if self.lead is None:
+            raise DriverError("no hold point while the link is down")
+        self.holds += 1
+        self.setpoint = self.lead.copy()
+        return self.lead
+
+
+@pytest.mark.parametrize("lead", [HOME + 0.05, None], ids=["driver-hold-point", "no-hold-point"])
+def test_the_estop_holds_at_the_drivers_hold_point_where_it_has_one(lead) -> None:
+    driver = LeadingArm(lead=lead)
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=1.0), driver=driver) as h:
+        stream(h, GOAL, 0.3)
+        h.client.session.put(h.client.keys.estop, ESTOP.encode(True))
+        assert wait_until(lambda: "estop" in h.holds())
+        time.sleep(0.1)
+        measured = h.states[-1].positions
+        expected = lead if lead is not None else measured  # the measured one, with a warning
+        np.testing.assert_allclose(h.driver.setpoint, expected, atol=1e-3)
+        writes = h.driver.writes
+        time.sleep(0.1)
+        # Held by the driver, the node sends it no set-point; else it sends the measured one each tick.
+        assert (h.driver.writes == writes) == (lead is not None)
+        assert driver.holds == (1 if lead is not None else 0)

@@ -91,6 +91,21 @@ def test_steps_are_limited_and_reach_the_target(rig: Controller) -> None:
     np.testing.assert_allclose(np.array(corrections), line, rtol=0, atol=1e-3)
 
 
+def test_a_hold_keeps_the_correction_the_answers_carry_and_a_new_set_point_ends_it(rig: Controller) -> None:
+    rig.cycle()
+    rig.answerer.set_control(1, True, START + 1.0)
+    moving = [rig.answered() for _ in range(3)]
+    # The driver read the arm's position one answer ago; the hold takes the loop's own, so that
+    # the step already sent is not undone.
+    rig.answerer.set_control(1, True, START + moving[1], hold=True)
+    for _ in range(5):
+        np.testing.assert_array_equal(rig.answered(), moving[-1])
+    rig.answerer.set_control(1, True, START + moving[1] * 10, hold=True)  # still held: ignored
+    np.testing.assert_array_equal(rig.answered(), moving[-1])
+    rig.answerer.set_control(1, True, START + 1.0)
+    np.testing.assert_allclose(rig.answered(), moving[-1] + 0.1)
+
+
 def test_never_leads_outside_the_joint_ranges(rig: Controller) -> None:
     rig.cycle()
     rig.answerer.set_control(1, True, np.array([1e3, -1e3, 1e3, -1e3, 1e3, -1e3]))

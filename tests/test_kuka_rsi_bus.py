@@ -17,10 +17,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_kuka_rsi_driver import ROOT, emulator, free_udp_port
+from bus_helpers import hub_and_peer, running
+from bus_helpers import wait_until as bus_wait_until
+from test_kuka_rsi_driver import ROOT, driver_for, emulator, free_udp_port
 
+from stack.bus.arm_node import ArmNode, ArmNodeConfig
 from stack.bus.ik_node import IkNode, IkNodeConfig, IkQpController
-from stack.bus.messages import CARTESIAN, JOINT_STATE, CartesianCommand
+from stack.bus.messages import (
+    CARTESIAN,
+    ESTOP,
+    JOINT_COMMAND,
+    JOINT_STATE,
+    CartesianCommand,
+    StampedJointCommand,
+)
 from stack.bus.node import Node, Received
 from stack.bus.session import BusConfig
 from stack.drivers import JointState
@@ -134,3 +144,31 @@ def test_the_rsi_arm_node_refuses_to_start_with_an_axis_outside_its_range(tmp_pa
     assert done.returncode == 1, done.stderr
     assert "A1 at 175.0000 deg is outside its range" in done.stderr and "Traceback" not in done.stderr
     assert np.allclose(run.records["aipos"][:, 0], 175.0)  # nothing moved
+
+
+def test_the_estop_stops_the_rsi_arm_where_it_is_heading_without_turning_it_back(tmp_path: Path) -> None:
+    """Held at the measured position, which lags the commanded one, the arm went back 1.3 deg."""
+    udp = free_udp_port()
+    start = np.array([0.0, -30.0, 100.0, 0.0, 20.0, 0.0])
+    with emulator(udp, tmp_path, cycles=1000, start=start, max_late=10_000) as run:
+        hub, peer = hub_and_peer()
+        driver = driver_for(udp, miss_limit=1000)
+        arm = ArmNode(driver, ArmNodeConfig(period=0.05, camera=False), hub)
+        client = Node("client", peer)
+        with running(arm, client):
+            commands = client.publisher(client.keys.cmd_joint, JOINT_COMMAND)
+            estop = client.publisher(client.keys.estop, ESTOP)
+            states: list[JointState] = []
+            client.subscribe(client.keys.joint_states, JOINT_STATE, lambda s: states.append(s.value))
+            assert bus_wait_until(lambda: states, timeout=10.0)
+            target = np.deg2rad(start + np.array([30.0, 0, 0, 0, 0, 0]))
+            end = time.monotonic() + 0.8
+            while time.monotonic() < end:  # the arm on its way to A1 = +30 deg
+                commands.put(StampedJointCommand(target, 1.0, states[-1].stamp))
+                time.sleep(0.02)
+            estop.put(True)
+            time.sleep(0.5)
+        run.finish()
+    a1 = start[0] + run.records["correction"][:, 0]
+    assert a1.max() - start[0] > 3.0  # it moved
+    assert a1[-1] >= a1.max() - 1e-9  # and stopped at its furthest point

@@ -235,6 +235,8 @@ class ArmNode:
         self._invalid: MessageError | None = None
         self._hold: HoldReason | None = HoldReason.NO_COMMAND
         self._hold_command: JointCommand | None = None
+        self._driver_holds = False
+        """Whether the driver holds the arm by itself in the current hold (``ArmDriver.hold``)."""
         self._state: JointState | None = None
         self._stamp_offset = 0.0
         self.episode = 0
@@ -478,6 +480,7 @@ class ArmNode:
             # Again: a release that arrived before this, and was handled only now, cleared the latch.
             self.estop.engage(reason)
             self._set_hold(HoldReason.ESTOP, self.estop.reason)
+            self._send_hold()  # now, not at the next tick: the arm would go on for a period meanwhile
             self.node.event("estop", engaged=True)
         elif self.estop.release():
             self.node.event("estop", engaged=False)
@@ -554,8 +557,8 @@ class ArmNode:
             self._send_hold()
 
     def _send_hold(self) -> None:
-        if self._hold_command is None or self.driver.state is not LifecycleState.ACTIVE:
-            return  # an inactive driver holds its last set-point by itself
+        if self._hold_command is None or self._driver_holds or self.driver.state is not LifecycleState.ACTIVE:
+            return  # an inactive driver holds its last set-point by itself, one that holds by itself too
         try:
             self.driver.send(self._hold_command)
         except DriverError as error:
@@ -568,14 +571,28 @@ class ArmNode:
         if self._hold is None or self._hold_command is None:
             if state is not None:
                 gripper = self._command.gripper if self._command is not None else state.gripper
-                self._hold_command = JointCommand(state.positions.copy(), gripper)
+                self._hold_command = JointCommand(self._hold_positions(state), gripper)
         self._hold = reason
         self.node.event("hold", reason=reason.value, detail=detail, stamp=state.stamp if state else None)
+
+    def _hold_positions(self, state: JointState) -> NDArray[np.float64]:
+        """Where the hold keeps the arm.
+
+        Where an active driver holds it by itself (``ArmDriver.hold``), else at ``state``'s
+        positions, which the node then sends as the set-point.
+        """
+        try:
+            held = self.driver.hold() if self.driver.state is LifecycleState.ACTIVE else None
+        except DriverError as error:
+            self.log.warning("the driver cannot hold by itself (%s); holding at the measured position", error)
+            held = None
+        self._driver_holds = held is not None
+        return state.positions.copy() if held is None else np.asarray(held, dtype=float).copy()
 
     def _clear_hold(self) -> None:
         if self._hold is not None:
             previous, self._hold = self._hold, None
-            self._hold_command = None
+            self._hold_command, self._driver_holds = None, False
             self.node.event("resume", after=previous.value, stamp=self._state.stamp if self._state else None)
 
     # State and episodes -----------------------------------------------------------------------
@@ -630,7 +647,7 @@ class ArmNode:
         self._episode_over = False
         self._command = None
         self._invalid = None
-        self._hold, self._hold_command = None, None
+        self._hold, self._hold_command, self._driver_holds = None, None, False
         self._early = [item for item in self._early if item.kind != "command"]
         self.watchdog.disarm()
         state = self._read_state()

@@ -69,7 +69,8 @@ class ArmDriver(abc.ABC):
     ``_write``. Commands pass through ``send`` only, which refuses them unless the driver is
     active and clips them to the joint ranges first. A driver whose hardware must be told when
     commands start and stop also overrides ``_on_activate`` / ``_on_deactivate``, and one that
-    keeps counters of its link reports them through ``diagnostics``.
+    keeps counters of its link reports them through ``diagnostics``; one whose set-point leads the
+    measured position holds it by itself in ``hold``.
     """
 
     lower: NDArray[np.float64] = field(default_factory=lambda: -JOINT_LIMITS.copy(), kw_only=True)
@@ -105,6 +106,16 @@ class ArmDriver(abc.ABC):
     def diagnostics(self) -> dict[str, int | float | str | bool]:
         """Counters and health of the link to the arm, for status reports; empty by default."""
         return {}
+
+    def hold(self) -> NDArray[np.float64] | None:
+        """Hold the arm by itself where it is heading now, until the next command; returns where [rad].
+
+        For a driver whose set-point leads the measured position (RSI's correction, a controller's
+        own interpolation): held at the measured position, such an arm would be sent back to where
+        it was a moment ago. None (the default): the caller holds the arm by sending the measured
+        positions as the set-point.
+        """
+        return None
 
     def connect(self) -> None:
         """Connect; the driver is then configured and holds until activated."""

@@ -107,8 +107,11 @@ STATE = np.dtype(
 )
 """Layout of the state block the loop writes (angles [deg], velocities [deg/s], times [ns])."""
 
-CONTROL = np.dtype([("generation", np.int64), ("follow", np.int64), ("setpoint", np.float64, (6,))])
-"""Layout of the control block the driver writes: ``generation`` counts activations and holds."""
+CONTROL = np.dtype(
+    [("generation", np.int64), ("follow", np.int64), ("hold", np.int64), ("setpoint", np.float64, (6,))]
+)
+"""Layout of the control block the driver writes: ``generation`` counts activations and holds;
+``hold`` set: the set-point is where the answers command the arm at the time (``AnswerLoop.hold``)."""
 
 
 @dataclass(frozen=True)
@@ -281,6 +284,8 @@ class Answerer:
         self.tripped = False
         self.follow = False
         self.setpoint = np.zeros(6)
+        self.holding = False
+        """Whether ``setpoint`` is the hold point the driver asked for (see ``set_control``)."""
         self.generation = 0
         self.throttle = _Throttle()
         self.resumed: RobPacket | None = None
@@ -296,8 +301,14 @@ class Answerer:
     def following(self) -> bool:
         return self.follow and not self.tripped
 
-    def set_control(self, generation: int, follow: bool, setpoint: NDArray[np.float64]) -> None:
-        """Take the driver's latest control block; a new ``generation`` with ``follow`` clears a trip."""
+    def set_control(
+        self, generation: int, follow: bool, setpoint: NDArray[np.float64], hold: bool = False
+    ) -> None:
+        """Take the driver's latest control block; a new ``generation`` with ``follow`` clears a trip.
+
+        ``hold``: ``setpoint`` is ignored, the arm holds where the answers command it now (read
+        here, between two answers, so that no step in flight is undone).
+        """
         if generation != self.generation:
             self.generation = generation
             if follow and self.tripped:
@@ -305,7 +316,11 @@ class Answerer:
                 self.tripped = False
                 self.consecutive_missed = 0
         self.follow = follow
-        self.setpoint = setpoint
+        if not hold:
+            self.setpoint = setpoint
+        elif not self.holding:
+            self.setpoint = self.reference + self.correction
+        self.holding = hold
 
     def _trip(self, why: str) -> None:
         if not self.tripped:
@@ -566,9 +581,10 @@ def serve(
             batch = _receive_all(sock)
             if shared.control_lock.acquire(block=False):
                 generation, follow = int(control["generation"][0]), bool(control["follow"][0])
+                hold = bool(control["hold"][0])
                 setpoint = control["setpoint"][0].copy()
                 shared.control_lock.release()
-                answerer.set_control(generation, follow, setpoint)
+                answerer.set_control(generation, follow, setpoint, hold)
             answer = answerer.handle(batch, time.time_ns())
             if answer is not None:
                 answerer.answering(answerer.last_arrival_ns, time.time_ns())
@@ -725,9 +741,19 @@ class AnswerLoop:
         )
 
     def set_setpoint(self, setpoint_deg: NDArray[np.float64]) -> None:
-        """Replace the set-point the loop moves toward, shape (6,) [deg]."""
+        """Replace the set-point the loop moves toward, shape (6,) [deg] (ending a ``hold``)."""
         with self._shared.control_lock:
             self._control["setpoint"] = setpoint_deg
+            self._control["hold"] = 0
+
+    def hold(self) -> None:
+        """Hold the arm where the answers command it when the loop next reads this, until a new set-point.
+
+        The loop reads it between two answers, so the hold undoes no step already sent; a set-point
+        the driver read and sent back could lag the answers by one.
+        """
+        with self._shared.control_lock:
+            self._control["hold"] = 1
 
     def set_follow(self, follow: bool, setpoint_deg: NDArray[np.float64]) -> None:
         """Start (with a new set-point) or stop following the set-point; starting clears a trip."""
@@ -735,6 +761,7 @@ class AnswerLoop:
             self._generation += 1
             self._control["setpoint"] = setpoint_deg
             self._control["follow"] = follow
+            self._control["hold"] = 0
             self._control["generation"] = self._generation
 
     def latencies(self) -> NDArray[np.float64]:

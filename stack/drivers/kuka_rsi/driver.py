@@ -160,6 +160,17 @@ class RsiDriver(ArmDriver):
                 "program stopped), then start RSI again and activate"
             )
 
+    def hold(self) -> NDArray[np.float64]:
+        """Hold where the answers command the arm, ``reference + correction``; returns it [rad].
+
+        That leads ``AIPos`` while the arm moves: held there it stops where it is heading, where a
+        hold at the measured position would turn it back by the lag. The answering loop takes the
+        point itself, between two answers, so that no step already sent is undone.
+        """
+        loop = self._connected_loop()
+        loop.hold()
+        return np.deg2rad(self.snapshot().commanded)
+
     def _on_deactivate(self) -> None:
         if self._loop is not None:
             self._loop.set_follow(False, self._loop.snapshot().commanded)
