@@ -35,7 +35,14 @@ from stack.bus.arm_node import (
 from stack.bus.exceptions import BusError, Problem, ServiceError
 from stack.bus.messages import ESTOP, EVENT, IMAGE, JOINT_COMMAND, JOINT_STATE, TARGET, StampedJointCommand
 from stack.bus.node import Node, call
-from stack.drivers.interface import ArmDriver, DriverError, JointCommand, JointState
+from stack.drivers.interface import (
+    ArmDriver,
+    DriverError,
+    JointCommand,
+    JointState,
+    LifecycleError,
+    LifecycleState,
+)
 
 
 @dataclass
@@ -511,3 +518,47 @@ def test_the_estop_holds_at_the_drivers_hold_point_where_it_has_one(lead) -> Non
         # Held by the driver, the node sends it no set-point; else it sends the measured one each tick.
         assert (h.driver.writes == writes) == (lead is not None)
         assert driver.holds == (1 if lead is not None else 0)
+
+
+@dataclass
+class TrippingArm(FakeArm):
+    """A FakeArm whose link trips after ``trip_after`` writes: the driver goes inactive by itself."""
+
+    trip_after: int = 5
+    tripped: bool = False
+    link_down: bool = False
+
+    def _write(self, command: JointCommand) -> None:
+        if self.writes >= self.trip_after and not self.tripped:
+            self.tripped, self.state = True, LifecycleState.INACTIVE
+            raise LifecycleError("the link missed too many cycles")
+        super()._write(command)
+
+    def _on_activate(self) -> None:
+        if self.link_down:
+            raise LifecycleError("the link is down")
+        if self.tripped:  # armed again: no second trip
+            self.tripped, self.trip_after = False, 10**9
+
+    def diagnostics(self) -> dict[str, int | float | str | bool]:
+        return {"tripped": self.tripped}
+
+
+def test_a_driver_that_tripped_holds_says_so_in_status_and_a_reset_arms_it_again() -> None:
+    driver = TrippingArm()
+    with running_arm(ArmNodeConfig(period=0.02, watchdog=1.0), driver=driver) as h:
+        stream(h, GOAL, 0.4)
+        assert wait_until(lambda: "driver_error" in h.holds()), h.events
+        status = call(h.client.session, h.client.keys.srv_status)
+        assert status["driver"] == {"state": "inactive", "tripped": True}
+        driver.link_down = True
+        with pytest.raises(ServiceError, match="the link is down"):
+            call(h.client.session, h.client.keys.srv_reset, {})
+        driver.link_down = False
+        call(h.client.session, h.client.keys.srv_reset, {})
+        assert call(h.client.session, h.client.keys.srv_status)["driver"] == {
+            "state": "active",
+            "tripped": False,
+        }
+        stream(h, GOAL, 0.6)
+        np.testing.assert_allclose(h.states[-1].positions, GOAL, atol=1e-3)

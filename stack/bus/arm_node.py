@@ -22,7 +22,9 @@ hold began) when no command has arrived for ``watchdog`` seconds, while the emer
 engaged, after an invalid command (until a valid one), and after the episode ended (until a
 reset). Each change is published as a ``hold`` or ``resume`` event, and logged. A command that
 answers a state more than ``watchdog`` seconds older than the current one (a lagging node, a replayed
-recording) is dropped as stale.
+recording) is dropped as stale. A driver that went inactive by itself (a tripped RSI link) holds
+until the reset service is called, which activates it again; the status service reports the
+driver's state and its link's counters.
 """
 
 from __future__ import annotations
@@ -626,6 +628,11 @@ class ArmNode:
             return
         previous = self._state.stamp if self._state is not None else 0.0
         try:
+            if self.driver.state is LifecycleState.INACTIVE:
+                # A driver that went inactive by itself (a tripped link) is armed again only by a
+                # deliberate call like this one; its own checks refuse while the link is down.
+                self.driver.activate()
+                self.log.info("driver active again")
             if self.task is not None:
                 info = dict(self.task.reset(seed))
             elif isinstance(self.driver, Resettable):
@@ -688,7 +695,15 @@ class ArmNode:
             "stamp": state.stamp if state is not None else None,
             "positions": state.positions.tolist() if state is not None else None,
             "drops": self.node.drops.snapshot(),
+            "driver": self._driver_status(),
         }
+
+    def _driver_status(self) -> dict[str, Any]:
+        """The driver's lifecycle state and its link's counters (``ArmDriver.diagnostics``)."""
+        try:
+            return {"state": self.driver.state.value, **self.driver.diagnostics()}
+        except DriverError as error:
+            return {"state": self.driver.state.value, "error": str(error)}
 
 
 def add_arm_arguments(parser: argparse.ArgumentParser) -> None:
