@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -126,3 +127,16 @@ def test_each_frame_is_seen_once_and_only_in_its_episode() -> None:
         assert wait_until(lambda: len(commands) == 4)
         assert [c.stamp for c in commands] == [5.0, 5.05, 5.05, 5.1]
         assert len(policy.depths) == 3  # the policy ran on 5.0, 5.05 and 5.1 only
+
+
+def test_colour_frames_without_depth_say_how_to_serve_a_colour_only_camera(caplog) -> None:
+    """A policy trained on RGB-D behind the camera driver, which publishes colour only."""
+    with policy_and_client(CountingPolicy(), PolicyNodeConfig(depth=True)) as (_, client):
+        images = client.publisher(client.keys.camera_image, IMAGE)
+        assert wait_for_subscriber(client.session, client.keys.camera_image)
+        with caplog.at_level(logging.WARNING):
+            for stamp in range(25):
+                images.put(frame(255, float(stamp)))
+            assert wait_until(lambda: "without a depth frame" in caplog.text)
+    assert "--depth" in caplog.text
+    assert "serve a policy trained without depth (--obs-mode gray4)" in caplog.text

@@ -98,8 +98,10 @@ class PolicyNode(WorkerNode[tuple[CameraImage, CameraImage | None]]):
                     self._warned = True
                     missing = "depth" if rgb_first else "colour"
                     self.log.warning(
-                        "20 frames without a %s frame of the same stamp; the policy needs both: "
-                        "start the arm node with --depth",
+                        "20 frames without a %s frame of the same stamp; the policy was trained on "
+                        "colour and depth and needs both: start the simulator's arm node with --depth, "
+                        "or, with a colour-only camera (stack.drivers.camera), serve a policy trained "
+                        "without depth (--obs-mode gray4)",
                         missing,
                     )
                 return
