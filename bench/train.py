@@ -1,12 +1,21 @@
 """Training throughput: this stack's PPO trainer against Stable-Baselines3's PPO (CnnPolicy).
 
-Both train on the same env for the same number of env steps, one after the other in this process,
-with the same torch thread count: ours with the paper's preset (full-batch 80 + 80 steps per epoch
-of 4000, early stop on KL) and with the ``minibatch`` preset (10 + 10 passes of minibatches of 500),
-SB3 with its PPO defaults (2048 steps per rollout, 10 epochs of minibatches of 64, one NatureCNN
-shared by actor and critic). Throughput is env steps per second of wall time, updates included.
-Ours runs in its default update precision (``auto``: bf16 autocast where oneDNN has it) and, for
-comparison in the same run, in float32.
+Both train on the same env for about the same number of env steps (ours whole epochs of 4000, SB3
+whole rollouts of 2048 per env; both counts are printed), one after the other in this process: ours
+with the paper's preset (full-batch 80 + 80 steps per epoch of 4000, early stop on KL) and with the
+``minibatch`` preset (10 + 10 passes of minibatches of 500), SB3 with its PPO defaults (2048 steps
+per rollout, 10 epochs of minibatches of 64, one NatureCNN shared by actor and critic). Throughput is
+env steps per second of wall time, from building the envs and networks to closing the envs, updates
+included, for both. Both update on ``--threads`` torch threads; while stepping the envs ours runs
+its policy on one thread (``TrainConfig.rollout_threads``, training's default) and SB3 on all of
+them (its default). Ours runs in its default update precision (``auto``: bf16 autocast where oneDNN
+has it) and, for comparison in the same run, in float32.
+
+Each side's time is split into stepping the envs (rollouts, the policy's actions included) and the
+rest (updates, setup): a policy that has learned to grasp makes the env's steps dearer (the grasp
+is simulated inside one step), so where one side learns and the other does not, their rollouts
+differ in work. ``--rounds N`` runs ours and SB3 N times, alternating which goes first, and reports
+each round's ratio and their median (the machine's load may change between the two).
 
 The paper's schedule runs every image through a network about 100 times per epoch (the policy
 steps before the KL stop plus 80 value steps); SB3's defaults run each image 10 times through a
@@ -151,10 +160,15 @@ def run_ours(
         result = train(config, make_env=make_env)
         wall = time.perf_counter() - start
     rows = result.rows
+    rollout_s = sum(r["rollout_s"] for r in rows)
+    update_s = sum(r["update_s"] for r in rows)
     return {
         "steps": epochs * PAPER_STEPS,
         "wall_s": wall,
         "steps_per_s": epochs * PAPER_STEPS / wall,
+        "rollout_s": rollout_s,
+        "update_s": update_s,
+        "other_s": wall - rollout_s - update_s,
         "rollout_s_per_epoch": statistics.mean(r["rollout_s"] for r in rows),
         "update_s_per_epoch": statistics.mean(r["update_s"] for r in rows),
         "pi_steps_per_epoch": statistics.mean(r["pi_steps"] for r in rows),
@@ -167,24 +181,60 @@ def run_ours(
 
 
 def run_sb3(make_env: Any, steps: int, seed: int, threads: int, num_envs: int) -> dict[str, Any]:
-    """SB3 PPO with ``CnnPolicy`` and its defaults for ``steps`` env steps (whole rollouts of 2048)."""
+    """SB3 PPO with ``CnnPolicy`` and its defaults for ``steps`` env steps (whole rollouts of 2048).
+
+    Timed as ours is: from building the envs and the model to closing the envs.
+    """
     from stable_baselines3 import PPO as SB3PPO
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
+    class RolloutTimer(BaseCallback):
+        """Sums the time SB3 spends collecting rollouts (env steps and the policy's actions)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.rollout_s = 0.0
+            self._start = 0.0
+
+        def _on_rollout_start(self) -> None:
+            self._start = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            self.rollout_s += time.perf_counter() - self._start
+
+        def _on_step(self) -> bool:
+            return True
+
     torch.set_num_threads(threads)
+    start = time.perf_counter()
     env = make_env() if num_envs == 1 else SubprocVecEnv([make_env] * num_envs)
     model = SB3PPO("CnnPolicy", env, seed=seed, device="cpu", verbose=0)
-    start = time.perf_counter()
-    model.learn(total_timesteps=steps)
-    wall = time.perf_counter() - start
+    timer = RolloutTimer()
+    model.learn(total_timesteps=steps, callback=timer)
     env.close()
+    wall = time.perf_counter() - start
     successes = list(model.ep_success_buffer or ())  # the envs' is_success, last 100 episodes
     return {
         "steps": int(model.num_timesteps),
         "wall_s": wall,
         "steps_per_s": model.num_timesteps / wall,
+        "rollout_s": timer.rollout_s,
+        "other_s": wall - timer.rollout_s,
         "success_rate_last_100": float(statistics.mean(successes)) if successes else None,
     }
+
+
+def projected_minutes(ours: dict[str, Any], epochs: int = PAPER_EPOCHS) -> float:
+    """The paper's schedule from a run of ours: its mean epoch ``epochs`` times, its setup once [min]."""
+    measured_epochs = ours["steps"] // PAPER_STEPS
+    per_epoch = (ours["rollout_s"] + ours["update_s"]) / measured_epochs
+    return (ours["other_s"] + epochs * per_epoch) / 60
+
+
+def paired_ratios(rounds: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[float]:
+    """Ours' throughput over SB3's, round by round (each pair ran back to back)."""
+    return [ours["steps_per_s"] / sb3["steps_per_s"] for ours, sb3 in rounds]
 
 
 def main() -> int:
@@ -194,6 +244,12 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2, help="torch threads for both trainers")
     parser.add_argument("--num-envs", type=int, default=1, help="envs stepped in parallel, both trainers")
     parser.add_argument("--repeats", type=int, default=5, help="timed full-batch steps per CNN size")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="runs of ours and SB3, alternating which goes first; the ratio is their median (default 1)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--reward-mode",
@@ -228,6 +284,8 @@ def main() -> int:
 
     if args.repeats < 1:
         parser.error(f"--repeats {args.repeats}: give at least 1 timed step per CNN size")
+    if args.rounds < 1:
+        parser.error(f"--rounds {args.rounds}: give at least 1 round of both trainers")
     try:  # before anything runs: ours alone may take a quarter of an hour
         import stable_baselines3  # noqa: F401
     except ImportError:
@@ -268,8 +326,22 @@ def main() -> int:
             )
     progress = sys.stderr.isatty()  # a bar for ours' epochs where someone watches
     common = (env_id, make_env, args.reward_mode, args.steps, args.seed, args.threads, args.num_envs)
-    ours = run_ours(*common, "paper", progress=progress, channels=channels)
-    print(f"ours (paper, {auto}): {ours['steps_per_s']:.1f} steps/s", file=log)
+    rounds: list[tuple[dict[str, Any], dict[str, Any]]] = []
+    for index in range(args.rounds):
+        # Alternate which trainer goes first, so that a change of the machine's load between the
+        # two halves of a round does not favour one of them every time.
+        first, second = ("ours", "sb3") if index % 2 == 0 else ("sb3", "ours")
+        runs: dict[str, dict[str, Any]] = {}
+        for name in (first, second):
+            if name == "ours":
+                runs[name] = run_ours(*common, "paper", progress=progress, channels=channels)
+            else:
+                runs[name] = run_sb3(make_env, args.steps, args.seed, args.threads, args.num_envs)
+            label = f"ours (paper, {auto})" if name == "ours" else "sb3"
+            print(f"round {index + 1}, {label}: {runs[name]['steps_per_s']:.1f} steps/s", file=log)
+        rounds.append((runs["ours"], runs["sb3"]))
+    ratios = paired_ratios(rounds)
+    ours, sb3 = rounds[0]
     ours32: dict[str, Any] | None = None
     minibatch: dict[str, Any] | None = None
     if not args.no_variants:
@@ -279,11 +351,9 @@ def main() -> int:
             print(f"ours (paper, float32): {ours32['steps_per_s']:.1f} steps/s", file=log)
         minibatch = run_ours(*common, "minibatch", progress=progress, channels=channels)
         print(f"ours (minibatch): {minibatch['steps_per_s']:.1f} steps/s", file=log)
-    sb3 = run_sb3(make_env, args.steps, args.seed, args.threads, args.num_envs)
-    print(f"sb3:  {sb3['steps_per_s']:.1f} steps/s", file=log)
 
     # The paper's schedule: 50 epochs as measured, and the worst case where KL never stops early.
-    projected_min = PAPER_EPOCHS * ours["epoch_s"] / 60
+    projected_min = projected_minutes(ours)
     step_key = "ours_bf16" if auto == "bfloat16" else "ours"
     worst_min = PAPER_EPOCHS * (ours["rollout_s_per_epoch"] + 160 * step_times[step_key]) / 60
     result = {
@@ -292,9 +362,17 @@ def main() -> int:
         "steps": ours["steps"],
         "threads": args.threads,
         "num_envs": args.num_envs,
-        "ours_steps_per_s": ours["steps_per_s"],
-        "sb3_steps_per_s": sb3["steps_per_s"],
-        "ratio_ours_over_sb3": ours["steps_per_s"] / sb3["steps_per_s"],
+        "ours_steps_per_s": statistics.median(o["steps_per_s"] for o, _ in rounds),
+        "sb3_steps_per_s": statistics.median(b["steps_per_s"] for _, b in rounds),
+        "ratio_ours_over_sb3": statistics.median(ratios),
+        "rounds": args.rounds,
+        "ratio_per_round": ratios,
+        "ours_steps_per_s_per_round": [o["steps_per_s"] for o, _ in rounds],
+        "sb3_steps_per_s_per_round": [b["steps_per_s"] for _, b in rounds],
+        "ours_rollout_s": ours["rollout_s"],
+        "ours_update_and_setup_s": ours["update_s"] + ours["other_s"],
+        "sb3_rollout_s": sb3["rollout_s"],
+        "sb3_update_and_setup_s": sb3["other_s"],
         "update_precision": auto,
         "ours_channels": list(sizes["ours"].channels),
         "ours_s_per_gradient_step": ours["s_per_gradient_step"],
@@ -327,15 +405,23 @@ def main() -> int:
         print(json.dumps(result))
         return 0
     print()
-    print(f"env: {env_id}, {ours['steps']} steps each, {args.num_envs} env(s), {args.threads} torch threads")
-    print(f"{'trainer':34s} {'steps/s':>9s}")
+    print(
+        f"env: {env_id}, ours {ours['steps']} steps, SB3 {sb3['steps']} steps, {args.num_envs} env(s), "
+        f"{args.threads} torch threads, {args.rounds} round(s)"
+    )
+    print(f"{'trainer (round 1)':34s} {'steps/s':>9s}")
     print(f"{'ours (paper preset, ' + auto + ')':34s} {ours['steps_per_s']:9.1f}")
     if ours32 is not None and ours32 is not ours:
         print(f"{'ours (paper preset, float32)':34s} {ours32['steps_per_s']:9.1f}")
     if minibatch is not None:
         print(f"{'ours (minibatch preset)':34s} {minibatch['steps_per_s']:9.1f}")
     print(f"{'SB3 PPO CnnPolicy (defaults)':34s} {sb3['steps_per_s']:9.1f}")
-    print(f"ratio ours / SB3: {result['ratio_ours_over_sb3']:.2f}")
+    per_round = ", ".join(f"{r:.2f}" for r in ratios)
+    print(f"ratio ours / SB3: {result['ratio_ours_over_sb3']:.2f} (median of the rounds: {per_round})")
+    print(
+        f"time stepping the envs / the rest (updates, setup), round 1: ours {ours['rollout_s']:.0f} / "
+        f"{ours['update_s'] + ours['other_s']:.0f} s, SB3 {sb3['rollout_s']:.0f} / {sb3['other_s']:.0f} s"
+    )
     sb3_success = sb3["success_rate_last_100"]
     print(
         f"training success at the end: ours {ours['success_rate_last_epoch']:.2f} (last epoch), "

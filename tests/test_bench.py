@@ -160,15 +160,33 @@ def test_train_bench_refuses_bad_channels_before_anything_runs() -> None:
     assert "--channels: NetworkConfig.channels = (4, 0, 8); it needs three positive integers" in done.stderr
 
 
-def test_train_bench_refuses_no_timed_steps_before_anything_runs() -> None:
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [("--repeats", "--repeats 0: give at least 1"), ("--rounds", "--rounds 0: give at least 1")],
+)
+def test_train_bench_refuses_nothing_to_time_before_anything_runs(option: str, message: str) -> None:
     done = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "train.py"), "--repeats", "0"],
+        [sys.executable, str(ROOT / "bench" / "train.py"), option, "0"],
         capture_output=True,
         text=True,
         timeout=120,
         check=False,
     )
-    assert done.returncode == 2 and "--repeats 0: give at least 1" in done.stderr
+    assert done.returncode == 2 and message in done.stderr
+
+
+def test_train_bench_projects_the_schedule_from_its_epochs_and_pairs_the_rounds() -> None:
+    spec = importlib.util.spec_from_file_location("train_bench", ROOT / "bench" / "train.py")
+    assert spec is not None and spec.loader is not None
+    train_bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train_bench)
+    # 2 epochs of 30 s and 6 s of setup: 50 epochs take 25 min, plus the setup once (not 50 times).
+    ours = {"steps": 8000, "rollout_s": 20.0, "update_s": 40.0, "other_s": 6.0, "steps_per_s": 120.0}
+    assert train_bench.projected_minutes(ours) == pytest.approx(25.1)
+    whole = {"steps": 200000, "rollout_s": 400.0, "update_s": 1100.0, "other_s": 5.0}
+    assert train_bench.projected_minutes(whole) == pytest.approx(1505.0 / 60)  # as measured
+    rounds = [(ours, {"steps_per_s": 60.0}), ({"steps_per_s": 100.0}, {"steps_per_s": 80.0})]
+    assert train_bench.paired_ratios(rounds) == [2.0, 1.25]
 
 
 def test_observation_bench_fit_of_a_step_count_is_the_seeds_alone() -> None:
