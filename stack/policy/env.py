@@ -90,15 +90,17 @@ class GraspConfig:
 
 HOME_TCP = (0.6, 0.0, 0.2)
 """TCP position at reset [m]: above the workspace box's centre, 0.18 m above a cube's centre. The
-wrist camera sees the whole table area from there, and random moves from it enter the outermost
-reward tier (dis <= 0.2 m) in about a quarter of the episodes; from 0.3 m, in one in twenty."""
+wrist camera sees the table area from there, all but one corner behind a finger (about 1 % of the
+cube's placements, near x = 0.85, y = -0.25 m, start unseen), and random moves from it enter the
+outermost reward tier (dis <= 0.2 m) in about a quarter of the episodes; from 0.3 m, in one in twenty."""
 
 
 DEPTH_RANGES: dict[str, tuple[float, float]] = {"wrist": (0.0, 0.5), "scene": (1.0, 2.2)}
 """z-depths [m] the depth channel spans (0..255), per camera, when ``EnvConfig.perception`` is None.
-The wrist camera sees the table from 0.05 to about 0.45 m (2 mm a level); the scene camera sees the
-arm and the workspace box between about 1.2 and 2.0 m, so a 4 cm cube stands about 8 levels above
-the table."""
+The wrist camera sees the table from 0.05 to about 0.45 m (2 mm a level) while the TCP stays below
+about 0.4 m, as the task keeps it (above, the table lies beyond the range and reads 255); the scene
+camera sees the arm and the workspace box between about 1.2 and 2.0 m, so a 4 cm cube stands about
+8 levels above the table."""
 
 
 TIME_STEP = 0.006
