@@ -18,7 +18,8 @@ node stepping and publishing (commands from the bus unused meanwhile) and the em
 ending the phase.
 
 Safety: the arm holds its position (the set-point becomes the measured position at the moment the
-hold began) when no command has arrived for ``watchdog`` seconds, while the emergency stop is
+hold began, or, for a driver whose set-point leads it, where the driver holds it by itself:
+``ArmDriver.hold``) when no command has arrived for ``watchdog`` seconds, while the emergency stop is
 engaged, after an invalid command (until a valid one), and after the episode ended (until a
 reset). Each change is published as a ``hold`` or ``resume`` event, and logged. A command that
 answers a state more than ``watchdog`` seconds older than the current one (a lagging node, a replayed
