@@ -19,6 +19,7 @@ from bus_helpers import (
     wait_until,
 )
 
+from stack.bus import ik_node
 from stack.bus.arm_node import ArmNode, ArmNodeConfig, ClockMode
 from stack.bus.exceptions import Problem
 from stack.bus.ik_node import IkNode, IkNodeConfig, IkQpController
@@ -139,3 +140,12 @@ def test_a_stop_before_the_run_ends_it_at_once() -> None:
     hub, _ = hub_and_peer()
     with IkNode(IkQpController(IkConfig()), bus=hub) as ik:
         assert_a_stop_before_the_run_ends_it(ik)
+
+
+def test_a_bad_option_value_is_a_usage_error(capsys) -> None:
+    for bad in (["--dt", "0"], ["--max-step", "nan"]):
+        with pytest.raises(SystemExit) as exit_info:
+            ik_node.main(bad)
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert "error: IkConfig." in err and "Traceback" not in err
