@@ -15,7 +15,7 @@ import pytest
 import torch
 from cli_helpers import ROOT, run_module
 
-from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint
+from stack.policy.checkpoint import load_checkpoint, load_policy, save_checkpoint, settings_record
 from stack.policy.config import PRESETS, PPOConfig, PresetName, TrainConfig
 from stack.policy.exceptions import CheckpointError, InvalidConfig, PolicyError
 from stack.policy.networks import OBS_SHAPE
@@ -496,3 +496,18 @@ def test_a_run_keeps_its_envs_settings_and_will_not_resume_in_other_ones(tmp_pat
     train(_config(plain))
     assert load_checkpoint(plain / "checkpoint.pt")["env"] is None
     train(_config(plain, epochs=2, resume=True), make_env=_point_env_with(PointSettings()))
+
+
+@dataclasses.dataclass(frozen=True)
+class FileSettings:
+    model: Path
+
+
+def test_a_files_setting_is_its_contents_not_where_the_checkout_lies(tmp_path):
+    here, there = tmp_path / "a" / "arm.urdf", tmp_path / "b" / "arm.urdf"
+    for path in (here, there):
+        path.parent.mkdir()
+        path.write_text("<robot/>")
+    assert settings_record(FileSettings(here)) == settings_record(FileSettings(there))
+    there.write_text("<robot name='other'/>")
+    assert settings_record(FileSettings(here)) != settings_record(FileSettings(there))

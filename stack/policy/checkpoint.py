@@ -14,6 +14,7 @@ epoch starts with env resets seeded from (seed, epoch).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 import pickle
 import random
@@ -274,9 +275,22 @@ def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def settings_record(config: Any) -> dict[str, str]:
-    """A dataclass config as flat ``{"sim.physics.time_step": "0.001", ...}`` pairs, each value's repr."""
+    """A dataclass config as flat ``{"sim.physics.time_step": "0.001", ...}`` pairs, each value's repr.
+
+    A file's path (the URDF's) is recorded by its name and the sha256 of its contents: where the
+    checkout lies is no setting, what the file holds is.
+    """
     flat = _flatten(dataclasses.asdict(config))
-    return {key: repr(v.tolist() if isinstance(v, np.ndarray) else v) for key, v in flat.items()}
+    return {key: _setting(value) for key, value in flat.items()}
+
+
+def _setting(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return repr(value.tolist())
+    if isinstance(value, Path):
+        digest = hashlib.sha256(value.read_bytes()).hexdigest()[:16] if value.is_file() else "missing"
+        return f"{value.name} (sha256 {digest})"
+    return repr(value)
 
 
 def env_record(env: Any) -> dict[str, str] | None:
