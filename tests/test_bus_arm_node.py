@@ -562,3 +562,27 @@ def test_a_driver_that_tripped_holds_says_so_in_status_and_a_reset_arms_it_again
         }
         stream(h, GOAL, 0.6)
         np.testing.assert_allclose(h.states[-1].positions, GOAL, atol=1e-3)
+
+
+@dataclass
+class ThreadRecordingArm(FakeArm):
+    """A FakeArm that notes which thread reads its link's counters."""
+
+    threads: list[str] = field(default_factory=list)
+
+    def diagnostics(self) -> dict[str, int | float | str | bool]:
+        self.threads.append(threading.current_thread().name)
+        return {"reads": len(self.threads)}
+
+
+def test_the_nodes_own_status_query_leaves_the_driver_to_the_loop_thread() -> None:
+    """srv/nodes/<name> is answered on a Zenoh thread; only the loop thread may read the driver."""
+    driver = ThreadRecordingArm()
+    with running_arm(ArmNodeConfig(period=0.02), driver=driver) as h:
+        first = call(h.client.session, h.client.keys.srv_status)
+        info = call(h.client.session, h.client.keys.node_status("arm"))
+        assert first["driver"] == info["driver"] == {"state": "active", "reads": 1}
+        loop = driver.threads[0]
+        call(h.client.session, h.client.keys.srv_status)
+        call(h.client.session, h.client.keys.node_status("arm"))
+        assert driver.threads == [loop, loop]

@@ -240,6 +240,8 @@ class ArmNode:
         self._hold_command: JointCommand | None = None
         self._driver_holds = False
         """Whether the driver holds the arm by itself in the current hold (``ArmDriver.hold``)."""
+        self._driver_report: dict[str, Any] = {"state": driver.state.value}
+        """The driver's status as the loop thread last read it (see ``_driver_status``)."""
         self._state: JointState | None = None
         self._stamp_offset = 0.0
         self.episode = 0
@@ -474,6 +476,7 @@ class ArmNode:
         elif item.kind == "reset":
             self._reset(item.payload)
         elif item.kind == "status":
+            self._driver_report = self._driver_status()  # here, on the loop thread
             item.payload.reply(self.status())
         return None
 
@@ -696,11 +699,15 @@ class ArmNode:
             "stamp": state.stamp if state is not None else None,
             "positions": state.positions.tolist() if state is not None else None,
             "drops": self.node.drops.snapshot(),
-            "driver": self._driver_status(),
+            "driver": self._driver_report,
         }
 
     def _driver_status(self) -> dict[str, Any]:
-        """The driver's lifecycle state and its link's counters (``ArmDriver.diagnostics``)."""
+        """The driver's lifecycle state and its link's counters (``ArmDriver.diagnostics``).
+
+        Read on the loop thread only (for each status call): ``status`` is also the node's info,
+        answered on a Zenoh thread, where reading an RSI driver could undo the loop's activation.
+        """
         try:
             return {"state": self.driver.state.value, **self.driver.diagnostics()}
         except DriverError as error:
