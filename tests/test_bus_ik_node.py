@@ -143,9 +143,13 @@ def test_a_stop_before_the_run_ends_it_at_once() -> None:
 
 
 def test_a_bad_option_value_is_a_usage_error(capsys) -> None:
-    for bad in (["--dt", "0"], ["--max-step", "nan"]):
+    for bad, says in (
+        (["--dt", "0"], "IkConfig.dt"),
+        (["--max-step", "nan"], "IkConfig.max_step"),
+        (["--backend", "bogus"], "unknown IK backend 'bogus'"),
+    ):
         with pytest.raises(SystemExit) as exit_info:
             ik_node.main(bad)
         assert exit_info.value.code == 2
         err = capsys.readouterr().err
-        assert "error: IkConfig." in err and "Traceback" not in err
+        assert f"error: {says}" in err and "Traceback" not in err

@@ -175,17 +175,16 @@ def main(argv: list[str] | None = None) -> None:
     """``python -m stack.bus.ik_node``: the QP IK between the policy and the arm."""
     from stack.bus.node import configure_logging, stop_on_interrupt
     from stack.bus.session import bus_config_from_args
-    from stack.ik_qp import InvalidConfig
+    from stack.ik_qp import InvalidConfig, UnknownBackend
 
     command_line = parser()
     args = command_line.parse_args(argv)
     try:
-        ik_config = ik_config_from_args(args)
-    except InvalidConfig as error:  # a bad option value, as argparse's own
+        controller = IkQpController(ik_config_from_args(args))
+    except (InvalidConfig, UnknownBackend) as error:  # a bad option value, as argparse's own
         command_line.error(str(error))
     configure_logging(args.log_level)
     stop_on_interrupt()
-    controller = IkQpController(ik_config)
     config = IkNodeConfig(name=args.name, match_stamp=not args.latest_state)
     IkNode(controller, config, bus_config_from_args(args)).serve(args.duration)
 
