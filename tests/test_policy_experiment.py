@@ -279,6 +279,7 @@ def test_the_confirmation_is_tested_again_when_its_checkpoint_or_figures_changed
             out.mkdir(parents=True, exist_ok=True)
             self.png = out / "joint_angles.png"
             self.png.write_bytes(b"figure %d" % len(tests_run))
+            (out / "eval.json").write_text("{}")  # as evaluate writes it beside the figures
 
         def to_json(self) -> dict[str, Any]:
             return {"successes": 1, "figures": {"joint_angles": str(self.png), "gif": None, "note": None}}
@@ -301,3 +302,6 @@ def test_the_confirmation_is_tested_again_when_its_checkpoint_or_figures_changed
     experiment.confirm_best(dataclasses.replace(config, baselines=False), best)
     assert len(tests_run) == 5
     assert png.read_bytes() == b"figure 5"  # the last test wrote it
+    (tmp_path / "report" / "eval.json").unlink()  # the report folder made again, say
+    experiment.confirm_best(dataclasses.replace(config, baselines=False), best)
+    assert len(tests_run) == 6 and (tmp_path / "report" / "eval.json").exists()

@@ -381,20 +381,22 @@ def evaluate_run(config: ExperimentConfig, spec: RunSpec) -> dict[str, Any]:
     return data
 
 
-def _figure_hashes(figures: dict[str, Any]) -> dict[str, str | None]:
-    """sha256 of each written figure (``joint_angles``, ``gif``); None for one missing on disk."""
-    return {
-        name: (_sha256(Path(path)) if Path(path).is_file() else None)
-        for name, path in figures.items()
-        if name in FIGURES and path
-    }
+def _output_hashes(figures: dict[str, Any], report_dir: Path) -> dict[str, str | None]:
+    """sha256 of each file the test wrote into the report folder; None for one missing on disk.
+
+    The files: its ``eval.json`` and the figures it wrote (``joint_angles``, ``gif``).
+    """
+    paths = {name: Path(path) for name, path in figures.items() if name in FIGURES and path}
+    paths[EVAL_JSON] = report_dir / EVAL_JSON
+    return {name: (_sha256(path) if path.is_file() else None) for name, path in paths.items()}
 
 
 def confirm_best(config: ExperimentConfig, best: RunResult) -> dict[str, Any]:
     """The best run's second test (``config.confirm_seed``, baselines, figures in the report folder).
 
     From the run's ``confirm.json`` while the checkpoint, the test's settings, the report folder and
-    the figures written there are unchanged; a rerun of a finished experiment tests nothing again.
+    the files the test wrote there (``eval.json``, the figures) are unchanged; a rerun of a finished
+    experiment tests nothing again.
     """
     checkpoint = best.run_dir / CHECKPOINT
     report_dir = config.report_path
@@ -407,7 +409,8 @@ def confirm_best(config: ExperimentConfig, best: RunResult) -> dict[str, Any]:
     }
     cache = best.run_dir / CONFIRM_JSON
     stored = _cached(cache, key)
-    if stored is not None and stored.get("figure_sha256") == _figure_hashes(stored["evaluation"]["figures"]):
+    outputs = _output_hashes(stored["evaluation"]["figures"], report_dir) if stored is not None else None
+    if stored is not None and stored.get("output_sha256") == outputs:
         return dict(stored["evaluation"])
     report = evaluate(
         EvalConfig(
@@ -421,7 +424,8 @@ def confirm_best(config: ExperimentConfig, best: RunResult) -> dict[str, Any]:
         )
     )
     data = report.to_json()
-    _store(cache, {"key": key, "evaluation": data, "figure_sha256": _figure_hashes(data["figures"])})
+    outputs = _output_hashes(data["figures"], report_dir)
+    _store(cache, {"key": key, "evaluation": data, "output_sha256": outputs})
     return data
 
 
