@@ -98,7 +98,8 @@ outermost reward tier (dis <= 0.2 m) in about a quarter of the episodes; from 0.
 DEPTH_RANGES: dict[str, tuple[float, float]] = {"wrist": (0.0, 0.5), "scene": (1.0, 2.2)}
 """z-depths [m] the depth channel spans (0..255), per camera, when ``EnvConfig.perception`` is None.
 The wrist camera sees the table from 0.05 to about 0.45 m (2 mm a level) while the TCP stays below
-about 0.4 m, as the task keeps it (above, the table lies beyond the range and reads 255); the scene
+about 0.4 m (the workspace box reaches 0.6 m; above 0.4 m the table lies beyond the range and reads
+255, as far as it does no target); the scene
 camera sees the arm and the workspace box between about 1.2 and 2.0 m, so a 4 cm cube stands about
 8 levels above the table."""
 
