@@ -51,3 +51,31 @@ def test_run_exits_with_mains_status(body: str, status: int) -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == status, out.stderr
     assert out.stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("module", "args", "message"),
+    [
+        # nan never ends a wait: echo spun a core at 100 % and ignored SIGTERM.
+        ("stack.bus.tools.echo", ["joint_states", "--duration", "nan"], "must be a finite number of seconds"),
+        (
+            "stack.bus.tools.record",
+            ["/tmp/never.mcap", "--duration", "inf"],
+            "must be a finite number of seconds",
+        ),
+        ("stack.policy.serve", ["--duration", "-1"], "must be a finite number of seconds"),
+        ("stack.bus.ik_node", ["--log-level", "nope"], "'nope' is not a logging level"),
+        # A bus option that cannot be used: one line from every node and tool, not a traceback.
+        ("stack.bus.tools.echo", ["joint_states", "--listen", "tcp/notahost", "--duration", "1"], "error: "),
+        ("stack.bus.ik_node", ["--namespace", "a b", "--duration", "1"], "error: "),
+    ],
+)
+def test_bad_run_and_bus_options_are_one_line_usage_errors(
+    module: str, args: list[str], message: str
+) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == cli.USAGE, done.stderr
+    assert message in done.stderr and "Traceback" not in done.stderr
+    assert not os.path.exists("/tmp/never.mcap")

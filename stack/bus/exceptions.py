@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import enum
 
+from stack.cli import OptionError
+
 
 class BusError(Exception):
     """Root error of ``stack.bus``."""
 
 
-class BusConfigError(BusError):
+class BusConfigError(BusError, OptionError):
     """A bus option (endpoint, namespace, config file) is malformed or cannot be used."""
 
 

@@ -27,6 +27,7 @@ from stack.bus.exceptions import BusError, MessageError, Problem, ServiceError
 from stack.bus.keys import Keys
 from stack.bus.messages import ATTACHMENT, EVENT, JSON, Codec, unpack_attachment
 from stack.bus.session import BusConfig, open_session
+from stack.cli import log_level, positive_seconds
 
 T = TypeVar("T")
 
@@ -68,9 +69,11 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """``--duration`` and ``--log-level``, which every node's entry point takes."""
     parser.add_argument(
-        "--duration", type=float, help="stop after this many seconds (default: run until killed)"
+        "--duration", type=positive_seconds, help="stop after this many seconds (default: run until killed)"
     )
-    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING)")
+    parser.add_argument(
+        "--log-level", type=log_level, default="INFO", help="logging level (DEBUG, INFO, WARNING)"
+    )
 
 
 class Received(Generic[T]):

@@ -69,7 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="one JSON object per line")
     parser.add_argument("--full", action="store_true", help="print whole arrays (image pixels too)")
     parser.add_argument("--count", type=int, help="stop after this many samples")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--duration", type=cli.positive_seconds, help="stop after this many seconds")
     args = parser.parse_args(argv)
     stop = stop_on_signals()
     node = tool_node("echo", args)

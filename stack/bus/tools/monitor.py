@@ -159,7 +159,7 @@ class Monitor:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = tool_parser("monitor", __doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--interval", type=float, default=1.0, help="seconds between table refreshes")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--duration", type=cli.positive_seconds, help="stop after this many seconds")
     parser.add_argument("--json", action="store_true", help="print one JSON snapshot at the end, no table")
     parser.add_argument("--no-status", action="store_true", help="do not query the arm node's status")
     parser.add_argument(

@@ -111,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="KEY[,KEY...]",
         help="only these key suffixes, comma-separated or the option repeated (default: every topic)",
     )
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--duration", type=cli.positive_seconds, help="stop after this many seconds")
     parser.add_argument("--count", type=int, help="stop after this many messages written")
     parser.add_argument("--no-compression", action="store_true", help="write uncompressed chunks")
     args = parser.parse_args(argv)

@@ -116,7 +116,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--rate", type=float, default=1.0, help="speed factor (2: twice as fast; 0: no waiting)"
     )
     parser.add_argument("--with-commands", action="store_true", help="also replay cmd/* and estop")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--duration", type=cli.positive_seconds, help="stop after this many seconds")
     parser.add_argument("--wait", type=float, default=0.5, help="seconds to let subscribers connect first")
     args = parser.parse_args(argv)
     stop = stop_on_signals()

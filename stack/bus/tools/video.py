@@ -119,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--key", default="camera/image", help="image key (default camera/image)")
     parser.add_argument("--mcap", type=Path, help="read the frames from this recording instead of the bus")
     parser.add_argument("--count", type=int, help="stop after this many frames")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds (live)")
+    parser.add_argument("--duration", type=cli.positive_seconds, help="stop after this many seconds (live)")
     parser.add_argument("--fps", type=float, default=20.0, help="frame rate of a GIF or MP4")
     parser.add_argument("--scale", type=int, default=1, help="enlarge each frame by this integer factor")
     parser.add_argument("--overlay", action="store_true", help="draw joint angles and the last event")
