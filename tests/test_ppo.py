@@ -1,10 +1,11 @@
 import copy
+import math
 
 import numpy as np
 import pytest
 import torch
 
-from stack.policy.config import PPOConfig
+from stack.policy.config import NetworkConfig, PPOConfig
 from stack.policy.exceptions import InvalidConfig, PolicyError
 from stack.policy.networks import ACT_DIM, OBS_SHAPE, ActorCritic, preprocess
 from stack.policy.ppo import PPO, Batch, PPOBuffer, discount_cumsum, update_dtype
@@ -290,6 +291,17 @@ def test_bad_ppo_config_is_refused():
         PPOConfig(minibatch_size=0)
     with pytest.raises(InvalidConfig, match="precision"):
         PPOConfig(precision="float16")  # type: ignore[arg-type]
+    # An infinite rate made every weight NaN in the first step, and training went on (exit 0).
+    with pytest.raises(InvalidConfig, match="pi_lr = inf"):
+        PPOConfig(pi_lr=math.inf)
+    with pytest.raises(InvalidConfig, match="vf_lr = 1e"):
+        PPOConfig(vf_lr=1e300)
+    with pytest.raises(InvalidConfig, match="pi_lr = nan"):
+        PPOConfig(pi_lr=math.nan)
+    with pytest.raises(InvalidConfig, match="target_kl"):
+        PPOConfig(target_kl=math.inf)
+    with pytest.raises(InvalidConfig, match="log_std_init"):
+        NetworkConfig(log_std_init=math.inf)
 
 
 def test_minibatch_updates_log_the_whole_batchs_losses_before_and_after():

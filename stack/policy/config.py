@@ -9,6 +9,7 @@ leave it as it is.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -65,6 +66,11 @@ class NetworkConfig:
             raise InvalidConfig(
                 f"NetworkConfig.pool = {self.pool}, hidden = {self.hidden}; both must be >= 1"
             )
+        if not math.isfinite(self.log_std_init):
+            raise InvalidConfig(
+                f"NetworkConfig.log_std_init = {self.log_std_init!r}; give a finite log standard deviation "
+                "(-0.5 by default)"
+            )
 
 
 @dataclass(frozen=True)
@@ -101,10 +107,11 @@ class PPOConfig:
         checks = {
             "gamma": 0.0 <= self.gamma <= 1.0,
             "lam": 0.0 <= self.lam <= 1.0,
-            "clip_ratio": self.clip_ratio > 0,
-            "target_kl": self.target_kl > 0,
-            "pi_lr": self.pi_lr > 0,
-            "vf_lr": self.vf_lr > 0,
+            "clip_ratio": math.isfinite(self.clip_ratio) and self.clip_ratio > 0,
+            "target_kl": math.isfinite(self.target_kl) and self.target_kl > 0,
+            # An infinite rate makes every weight NaN in one step; Adam's steps are about the rate.
+            "pi_lr": 0 < self.pi_lr <= 1,
+            "vf_lr": 0 < self.vf_lr <= 1,
             "train_pi_iters": self.train_pi_iters >= 0,
             "train_v_iters": self.train_v_iters >= 0,
             "minibatch_size": self.minibatch_size is None or self.minibatch_size >= 1,
@@ -113,8 +120,8 @@ class PPOConfig:
         bad = [f"{name} = {getattr(self, name)!r}" for name, ok in checks.items() if not ok]
         if bad:
             raise InvalidConfig(
-                f"PPOConfig: {', '.join(bad)} out of range; gamma and lam lie in [0, 1], clip_ratio, "
-                "target_kl and the learning rates are > 0, the iteration counts >= 0, "
+                f"PPOConfig: {', '.join(bad)} out of range; gamma and lam lie in [0, 1], clip_ratio "
+                "and target_kl are finite and > 0, the learning rates in (0, 1], the iteration counts >= 0, "
                 "minibatch_size None or >= 1, precision one of auto, bfloat16, float32"
             )
 
