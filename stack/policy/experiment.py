@@ -27,7 +27,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -355,6 +355,30 @@ def _store(cache: Path, stored: dict[str, Any]) -> None:
     os.replace(tmp, cache)
 
 
+def _cached_test(
+    cache: Path,
+    test: EvalConfig,
+    key: dict[str, Any],
+    outputs: Callable[[dict[str, Any]], dict[str, str | None]] | None = None,
+) -> dict[str, Any]:
+    """``evaluate(test)``'s JSON object, from ``cache`` while ``key`` holds; else tested and stored.
+
+    ``outputs``: the hashes of the files a test wrote (from its JSON object); a stored test is used
+    only while they are the same.
+    """
+    stored = _cached(cache, key)
+    if stored is not None and (
+        outputs is None or stored.get("output_sha256") == outputs(stored["evaluation"])
+    ):
+        return dict(stored["evaluation"])
+    data = evaluate(test).to_json()
+    record = {"key": key, "evaluation": data}
+    if outputs is not None:
+        record["output_sha256"] = outputs(data)
+    _store(cache, record)
+    return data
+
+
 def evaluate_run(config: ExperimentConfig, spec: RunSpec) -> dict[str, Any]:
     """The run's test on ``config.eval_seed`` (JSON object), from its ``eval.json`` when still valid."""
     key = {
@@ -362,23 +386,15 @@ def evaluate_run(config: ExperimentConfig, spec: RunSpec) -> dict[str, Any]:
         "trials": list(config.eval_trials),
         "seed": config.eval_seed,
     }
-    cache = spec.run_dir / EVAL_JSON
-    stored = _cached(cache, key)
-    if stored is not None:
-        return dict(stored["evaluation"])
-    report = evaluate(
-        EvalConfig(
-            checkpoint=spec.checkpoint,
-            trials=config.eval_trials,
-            seed=config.eval_seed,
-            out=None,
-            figures=False,
-            progress=config.progress,
-        )
+    test = EvalConfig(
+        checkpoint=spec.checkpoint,
+        trials=config.eval_trials,
+        seed=config.eval_seed,
+        out=None,
+        figures=False,
+        progress=config.progress,
     )
-    data = report.to_json()
-    _store(cache, {"key": key, "evaluation": data})
-    return data
+    return _cached_test(spec.run_dir / EVAL_JSON, test, key)
 
 
 def _output_hashes(figures: dict[str, Any], report_dir: Path) -> dict[str, str | None]:
@@ -407,26 +423,18 @@ def confirm_best(config: ExperimentConfig, best: RunResult) -> dict[str, Any]:
         "baselines": config.baselines,
         "report_dir": str(report_dir.resolve()),
     }
-    cache = best.run_dir / CONFIRM_JSON
-    stored = _cached(cache, key)
-    outputs = _output_hashes(stored["evaluation"]["figures"], report_dir) if stored is not None else None
-    if stored is not None and stored.get("output_sha256") == outputs:
-        return dict(stored["evaluation"])
-    report = evaluate(
-        EvalConfig(
-            checkpoint=checkpoint,
-            trials=config.eval_trials,
-            seed=config.confirm_seed,
-            baselines=config.baselines,
-            out=report_dir,
-            figures=True,
-            progress=config.progress,
-        )
+    test = EvalConfig(
+        checkpoint=checkpoint,
+        trials=config.eval_trials,
+        seed=config.confirm_seed,
+        baselines=config.baselines,
+        out=report_dir,
+        figures=True,
+        progress=config.progress,
     )
-    data = report.to_json()
-    outputs = _output_hashes(data["figures"], report_dir)
-    _store(cache, {"key": key, "evaluation": data, "output_sha256": outputs})
-    return data
+    return _cached_test(
+        best.run_dir / CONFIRM_JSON, test, key, lambda data: _output_hashes(data["figures"], report_dir)
+    )
 
 
 def read_log(spec: RunSpec) -> list[dict[str, Any]]:
