@@ -174,7 +174,6 @@ def run_ours(
         "pi_steps_per_epoch": statistics.mean(r["pi_steps"] for r in rows),
         "s_per_gradient_step": sum(r["update_s"] for r in rows)
         / sum(r["pi_steps"] + r["v_steps"] for r in rows),
-        "epoch_s": wall / epochs,
         "success_rate_last_epoch": rows[-1]["success_rate"],
         "rollout": rollout_mode(config),
     }

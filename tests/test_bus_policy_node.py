@@ -132,11 +132,11 @@ def test_each_frame_is_seen_once_and_only_in_its_episode() -> None:
 def test_colour_frames_without_depth_say_how_to_serve_a_colour_only_camera(caplog) -> None:
     """A policy trained on RGB-D behind the camera driver, which publishes colour only."""
     with policy_and_client(CountingPolicy(), PolicyNodeConfig(depth=True)) as (_, client):
-        images = client.publisher(client.keys.camera_image, IMAGE)
-        assert wait_for_subscriber(client.session, client.keys.camera_image)
+        commands, images, _ = commands_images_events(client)
         with caplog.at_level(logging.WARNING):
             for stamp in range(25):
                 images.put(frame(255, float(stamp)))
             assert wait_until(lambda: "without a depth frame" in caplog.text)
+        assert commands == []
     assert "--depth" in caplog.text
     assert "serve a policy trained without depth (--obs-mode gray4)" in caplog.text
